@@ -1,0 +1,13 @@
+//! One module per subcommand: its clap `Args` and its `run`.
+
+pub mod check_parity;
+pub mod bench;
+pub mod replay;
+pub mod eval;
+pub mod synth;
+pub mod train;
+pub mod node;
+pub mod play;
+pub mod record;
+pub mod convert_real275;
+pub mod plot;

@@ -1,0 +1,13 @@
+//! georef: online category-level pose refinement (GeoReF, CVPR 2024) for ROS 2.
+//!
+//! The data path, one module per stage:
+//! DDS ([`ros`]) or MCAP ([`bag`]) → messages ([`msgs`]) → frames of point clouds and
+//! detections ([`frame`]) → refiner ([`refine`]: sampling, focalization, iterations) →
+//! network ([`model`], candle) → poses → publish / write bag / metrics ([`eval`]).
+//! The model knows nothing of ROS; the ROS layer knows nothing of tensors.
+
+pub mod geometry;
+pub mod model;
+pub mod priors;
+pub mod refine;
+pub mod status;

@@ -1,0 +1,73 @@
+//! The refiner: ball sampling of observed points, category priors, focalization,
+//! the pose update and N iterations, batched over the detections of a frame.
+//!
+//! Its API speaks nalgebra; tensors live only inside.
+//!
+//! API CONTRACT (owned by the refiner work; replay, node, ICP and eval code against it):
+
+use crate::geometry::{Camera, Category, PoseEstimate};
+use crate::status::StatusCode;
+use nalgebra::Point3;
+
+/// One detection to refine: its initial estimate and its segmented cloud (camera frame, m).
+#[derive(Debug, Clone)]
+pub struct Detection {
+    /// The detection id (`Detection3D.id`), carried through to every output.
+    pub id: String,
+    /// The class name as received (unknown names fail that detection only).
+    pub class: String,
+    /// The initial pose and size.
+    pub initial: PoseEstimate,
+    /// The object's observed points; non-finite points are dropped and counted.
+    pub points: Vec<Point3<f32>>,
+}
+
+/// Per-call options (the node changes them between frames).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineOptions {
+    /// Refinement steps (the release uses 4).
+    pub iterations: usize,
+    /// Seed of the ball sampling; with the same seed the result is reproducible.
+    pub seed: u64,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        RefineOptions { iterations: 4, seed: 0 }
+    }
+}
+
+/// A successful refinement.
+#[derive(Debug, Clone)]
+pub struct Refinement {
+    pub id: String,
+    pub category: Category,
+    /// `trajectory[0]` is the (sanitized) initial estimate, `trajectory[i]` the estimate
+    /// after step i; the last entry is the refined pose.
+    pub trajectory: Vec<PoseEstimate>,
+    /// Points received, and how many were dropped as non-finite.
+    pub points_in: usize,
+    pub points_dropped: usize,
+}
+
+/// Why one detection could not be refined (the rest of its batch still is).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{reason}")]
+pub struct RefineError {
+    pub id: String,
+    pub code: StatusCode,
+    pub reason: String,
+}
+
+/// Anything that refines a frame's detections: GeoReF, or the ICP baseline.
+pub trait PoseRefiner: Send + Sync {
+    /// A short name for logs and tables (`georef`, `icp`).
+    fn name(&self) -> &str;
+    /// Refines all detections of one frame together; one result per input, in order.
+    fn refine_batch(
+        &self,
+        camera: &Camera,
+        detections: &[Detection],
+        options: &RefineOptions,
+    ) -> Vec<Result<Refinement, RefineError>>;
+}
