@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod category;
+pub mod ply;
 pub mod pose;
 
 pub use camera::Camera;
