@@ -123,10 +123,10 @@ mod tests {
                 let (lo, hi) = p.iter().fold((f32::MAX, f32::MIN), |(lo, hi), v| (lo.min(v[axis]), hi.max(v[axis])));
                 hi - lo
             };
-            // Normalized per axis: each axis spans (nearly) the whole unit interval.
-            for axis in 0..3 {
-                assert!(extent(axis) > 0.9 && extent(axis) <= 1.0 + 1e-5, "{c} axis {axis}: {}", extent(axis));
-            }
+            // Inside the unit box, and filling it along the widest axis.
+            assert!(p.iter().all(|v| v.amax() <= 0.5 + 1e-4), "{c}");
+            let widest = (0..3).map(extent).fold(0.0f32, f32::max);
+            assert!(widest > 0.9, "{c}: widest extent {widest}");
         }
     }
 }

@@ -4,6 +4,13 @@
 //! Its API speaks nalgebra; tensors live only inside.
 //!
 //! API CONTRACT (owned by the refiner work; replay, node, ICP and eval code against it):
+//! `Detection`, `RefineOptions`, `Refinement`, `RefineError`, `PoseRefiner`.
+
+mod georef;
+pub mod sampling;
+pub mod update;
+
+pub use georef::{GeoRefRefiner, HeadStep, SampledInput, SampledTrajectory};
 
 use crate::geometry::{Camera, Category, PoseEstimate};
 use crate::status::StatusCode;
@@ -40,13 +47,16 @@ impl Default for RefineOptions {
 /// A successful refinement.
 #[derive(Debug, Clone)]
 pub struct Refinement {
+    /// The detection id.
     pub id: String,
+    /// The category the class name resolved to.
     pub category: Category,
     /// `trajectory[0]` is the (sanitized) initial estimate, `trajectory[i]` the estimate
     /// after step i; the last entry is the refined pose.
     pub trajectory: Vec<PoseEstimate>,
-    /// Points received, and how many were dropped as non-finite.
+    /// Points received (before dropping non-finite ones).
     pub points_in: usize,
+    /// How many of them were dropped as non-finite.
     pub points_dropped: usize,
 }
 
@@ -54,8 +64,11 @@ pub struct Refinement {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{reason}")]
 pub struct RefineError {
+    /// The detection id.
     pub id: String,
+    /// The status reported for it.
     pub code: StatusCode,
+    /// A human-readable reason (logged and published).
     pub reason: String,
 }
 

@@ -1,0 +1,347 @@
+//! The GeoReF refiner: input checks, sampling, then N batched network steps.
+
+use super::sampling::ball_sample;
+use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_translation};
+use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
+use crate::geometry::{Camera, Category, PoseEstimate};
+use crate::model::GeoRef;
+use crate::priors::Priors;
+use crate::status::StatusCode;
+use candle_core::{DType, Device, Tensor};
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// One detection's network input, already sampled: what the parity fixture records.
+#[derive(Debug, Clone)]
+pub struct SampledInput {
+    /// Carried into errors.
+    pub id: String,
+    /// N observed points, camera frame (metres).
+    pub observed: Vec<Vector3<f32>>,
+    /// N prior points, unit box per axis (object frame).
+    pub prior: Vec<Vector3<f32>>,
+    /// The initial estimate (checked, and its rotation re-orthonormalized, first).
+    pub initial: PoseEstimate,
+    /// Focal lengths (pixels) of the camera the points were measured with.
+    pub fx: f64,
+    /// See `fx`.
+    pub fy: f64,
+}
+
+/// One step's raw head outputs for one detection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeadStep {
+    /// The rot6d vectors (a, b).
+    pub rot6d: [f32; 6],
+    /// The image-space translation update (vx, vy, vz).
+    pub dt: [f32; 3],
+    /// The size update (metres).
+    pub ds: [f32; 3],
+}
+
+/// The result of [`GeoRefRefiner::refine_sampled`] for one detection.
+#[derive(Debug, Clone)]
+pub struct SampledTrajectory {
+    /// `poses[0]` is the sanitized initial estimate, `poses[i]` the estimate after step i.
+    pub poses: Vec<PoseEstimate>,
+    /// `heads[i]` are the raw outputs of step i + 1.
+    pub heads: Vec<HeadStep>,
+}
+
+/// GeoReF around a loaded network and the category priors.
+pub struct GeoRefRefiner {
+    model: GeoRef,
+    priors: Priors,
+    device: Device,
+}
+
+impl GeoRefRefiner {
+    /// A refiner running `model` (whose tensors live on `device`) with `priors`.
+    pub fn new(model: GeoRef, priors: Priors, device: Device) -> GeoRefRefiner {
+        GeoRefRefiner { model, priors, device }
+    }
+
+    /// The network.
+    pub fn model(&self) -> &GeoRef {
+        &self.model
+    }
+
+    /// The priors in use.
+    pub fn priors(&self) -> &Priors {
+        &self.priors
+    }
+
+    /// The priors, to replace one (`Priors::set` keeps the old prior on a bad file).
+    pub fn priors_mut(&mut self) -> &mut Priors {
+        &mut self.priors
+    }
+
+    /// Points per cloud the network takes (observed and prior alike).
+    pub fn num_points(&self) -> usize {
+        self.model.config().num_points()
+    }
+
+    /// Checks one detection and samples its network input (per-detection seed `seed`).
+    fn prepare(&self, camera: &Camera, det: &Detection, seed: u64) -> Result<(Category, SampledInput, usize), RefineError> {
+        let fail = |code, reason: String| RefineError { id: det.id.clone(), code, reason };
+        let category: Category = det.class.parse().map_err(|e: crate::geometry::category::UnknownCategory| {
+            fail(StatusCode::UnknownClass, e.to_string())
+        })?;
+        let n = self.num_points();
+        let prior = self
+            .priors
+            .get(category)
+            .ok_or_else(|| fail(StatusCode::UnknownClass, format!("no prior is loaded for {category}")))?;
+        if prior.len() < n {
+            return Err(fail(
+                StatusCode::UnknownClass,
+                format!("the prior for {category} has {} points; the network needs {n}", prior.len()),
+            ));
+        }
+        let initial = sanitize_estimate(&det.initial).map_err(|(code, reason)| fail(code, reason))?;
+        if !(camera.fx.is_finite() && camera.fy.is_finite() && camera.fx > 0.0 && camera.fy > 0.0) {
+            return Err(fail(
+                StatusCode::NoCameraInfo,
+                format!("unusable focal lengths fx = {}, fy = {}", camera.fx, camera.fy),
+            ));
+        }
+        let finite: Vec<Point3<f32>> = det.points.iter().copied().filter(|p| p.iter().all(|c| c.is_finite())).collect();
+        let dropped = det.points.len() - finite.len();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let sample = ball_sample(&finite, &initial.translation, &initial.size, n, &mut rng).ok_or_else(|| {
+            let reason = if det.points.is_empty() {
+                "the object cloud is empty".to_string()
+            } else {
+                format!("all {} points of the object cloud are non-finite", det.points.len())
+            };
+            fail(StatusCode::EmptyCloud, reason)
+        })?;
+        let input = SampledInput {
+            id: det.id.clone(),
+            observed: sample.points,
+            prior: prior[..n].to_vec(),
+            initial,
+            fx: camera.fx,
+            fy: camera.fy,
+        };
+        Ok((category, input, dropped))
+    }
+
+    /// Runs `iterations` steps on already-sampled inputs, all detections in one network
+    /// call per step. A detection whose input is unusable, or whose estimate becomes
+    /// degenerate, fails alone; the others go on.
+    pub fn refine_sampled(&self, inputs: &[SampledInput], iterations: usize) -> Vec<Result<SampledTrajectory, RefineError>> {
+        let n = self.num_points();
+        let mut states: Vec<Result<SampledTrajectory, RefineError>> = inputs
+            .iter()
+            .map(|inp| {
+                let fail = |code, reason: String| RefineError { id: inp.id.clone(), code, reason };
+                if inp.observed.len() != n || inp.prior.len() != n {
+                    let code = if inp.observed.is_empty() { StatusCode::EmptyCloud } else { StatusCode::Internal };
+                    return Err(fail(
+                        code,
+                        format!("expected {n} observed and {n} prior points, got {} and {}", inp.observed.len(), inp.prior.len()),
+                    ));
+                }
+                let finite = |v: &Vec<Vector3<f32>>| v.iter().all(|p| p.iter().all(|c| c.is_finite()));
+                if !finite(&inp.observed) || !finite(&inp.prior) {
+                    return Err(fail(StatusCode::Internal, "the sampled points are not all finite".into()));
+                }
+                let initial = sanitize_estimate(&inp.initial).map_err(|(code, reason)| fail(code, reason))?;
+                Ok(SampledTrajectory { poses: vec![initial], heads: Vec::new() })
+            })
+            .collect();
+
+        for step in 1..=iterations {
+            let active: Vec<usize> = (0..inputs.len()).filter(|&i| states[i].is_ok()).collect();
+            if active.is_empty() {
+                break;
+            }
+            let outputs = match self.step(inputs, &states, &active) {
+                Ok(o) => o,
+                Err(e) => {
+                    for &i in &active {
+                        states[i] = Err(RefineError {
+                            id: inputs[i].id.clone(),
+                            code: StatusCode::Internal,
+                            reason: format!("step {step}: the network failed: {e}"),
+                        });
+                    }
+                    break;
+                }
+            };
+            for (&i, head) in active.iter().zip(outputs) {
+                let Ok(traj) = &mut states[i] else { continue };
+                let current = *traj.poses.last().unwrap_or(&inputs[i].initial);
+                match apply_step(&current, &head, inputs[i].fx, inputs[i].fy) {
+                    Ok(next) => {
+                        traj.poses.push(next);
+                        traj.heads.push(head);
+                    }
+                    Err(reason) => {
+                        states[i] = Err(RefineError {
+                            id: inputs[i].id.clone(),
+                            code: StatusCode::Internal,
+                            reason: format!("step {step}: {reason}"),
+                        })
+                    }
+                }
+            }
+        }
+        states
+    }
+
+    /// One network call for the `active` detections at their current estimates.
+    fn step(
+        &self,
+        inputs: &[SampledInput],
+        states: &[Result<SampledTrajectory, RefineError>],
+        active: &[usize],
+    ) -> candle_core::Result<Vec<HeadStep>> {
+        let n = self.num_points();
+        let b = active.len();
+        let mut obs: Vec<f32> = Vec::with_capacity(b * n * 3);
+        let mut prior = Vec::with_capacity(b * n * 3);
+        let mut size = Vec::with_capacity(b * 3);
+        for &i in active {
+            let Ok(traj) = &states[i] else { continue };
+            let pose = traj.poses.last().copied().unwrap_or(inputs[i].initial);
+            let t0 = pose.translation.cast::<f32>();
+            for p in &inputs[i].observed {
+                obs.extend((p - t0).iter());
+            }
+            for p in &inputs[i].prior {
+                let k = pose.rotation * pose.size.component_mul(&p.cast::<f64>());
+                prior.extend(k.iter().map(|&c| c as f32));
+            }
+            size.extend(pose.size.iter().map(|&c| c as f32));
+        }
+        let obs = Tensor::from_vec(obs, (b, n, 3), &self.device)?;
+        let prior = Tensor::from_vec(prior, (b, n, 3), &self.device)?;
+        let size = Tensor::from_vec(size, (b, 3), &self.device)?;
+        let out = self.model.forward(&obs, &prior, &size)?;
+        let rows = |t: &Tensor, width: usize| -> candle_core::Result<Vec<Vec<f32>>> {
+            let t = t.to_dtype(DType::F32)?;
+            if t.dims() != [b, width] {
+                candle_core::bail!("head output has shape {:?}, expected ({b}, {width})", t.dims());
+            }
+            t.to_vec2::<f32>()
+        };
+        let (r, t, s) = (rows(&out.rot6d, 6)?, rows(&out.dt, 3)?, rows(&out.ds, 3)?);
+        Ok((0..b)
+            .map(|j| HeadStep {
+                rot6d: std::array::from_fn(|k| r[j][k]),
+                dt: std::array::from_fn(|k| t[j][k]),
+                ds: std::array::from_fn(|k| s[j][k]),
+            })
+            .collect())
+    }
+}
+
+/// Checks an initial estimate, re-orthonormalizing a nearly orthonormal rotation.
+fn sanitize_estimate(e: &PoseEstimate) -> Result<PoseEstimate, (StatusCode, String)> {
+    let rotation = sanitize_rotation(&e.rotation).map_err(|r| (StatusCode::BadPose, r))?;
+    if !e.translation.iter().all(|c| c.is_finite()) {
+        return Err((StatusCode::BadPose, "the initial translation is not finite".into()));
+    }
+    if e.translation.z <= 0.0 {
+        return Err((
+            StatusCode::BadPose,
+            format!("the initial translation has depth {} m (not in front of the camera)", e.translation.z),
+        ));
+    }
+    if !size_is_valid(&e.size) {
+        return Err((
+            StatusCode::BadSize,
+            format!("the initial size ({}, {}, {}) is not positive and finite", e.size.x, e.size.y, e.size.z),
+        ));
+    }
+    Ok(PoseEstimate { rotation, translation: e.translation, size: e.size })
+}
+
+/// One pose update from the heads' outputs; fails on a degenerate or non-finite result.
+fn apply_step(pose: &PoseEstimate, head: &HeadStep, fx: f64, fy: f64) -> Result<PoseEstimate, String> {
+    let all_finite = head.rot6d.iter().chain(&head.dt).chain(&head.ds).all(|v| v.is_finite());
+    if !all_finite {
+        return Err(format!("the network output is not finite ({head:?})"));
+    }
+    let delta = rot6d_to_matrix(&head.rot6d.map(f64::from))?;
+    let rotation = delta * pose.rotation;
+    let translation = update_translation(&pose.translation, &head.dt.map(f64::from), fx, fy)?;
+    let size = pose.size + Vector3::from(head.ds.map(f64::from));
+    if !size_is_valid(&size) {
+        return Err(format!("the size update gives ({:.4}, {:.4}, {:.4}) m, not positive", size.x, size.y, size.z));
+    }
+    Ok(PoseEstimate { rotation, translation, size })
+}
+
+/// The sampling seed of the detection at `index` with `id`: a mix of all three, so
+/// that a frame refined twice with the same seed gives the same result.
+fn detection_seed(seed: u64, index: usize, id: &str) -> u64 {
+    let fnv = id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3));
+    splitmix64(splitmix64(seed ^ splitmix64(index as u64)) ^ fnv)
+}
+
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl PoseRefiner for GeoRefRefiner {
+    fn name(&self) -> &str {
+        "georef"
+    }
+
+    fn refine_batch(
+        &self,
+        camera: &Camera,
+        detections: &[Detection],
+        options: &RefineOptions,
+    ) -> Vec<Result<Refinement, RefineError>> {
+        let mut inputs = Vec::with_capacity(detections.len());
+        let prepared: Vec<Result<(Category, usize), RefineError>> = detections
+            .iter()
+            .enumerate()
+            .map(|(i, d)| {
+                let (category, input, dropped) = self.prepare(camera, d, detection_seed(options.seed, i, &d.id))?;
+                inputs.push(input);
+                Ok((category, dropped))
+            })
+            .collect();
+        let mut refined = self.refine_sampled(&inputs, options.iterations).into_iter();
+        prepared
+            .into_iter()
+            .zip(detections)
+            .map(|(p, det)| {
+                let (category, dropped) = p?;
+                let traj = refined.next().unwrap_or_else(|| {
+                    Err(RefineError { id: det.id.clone(), code: StatusCode::Internal, reason: "no result".into() })
+                })?;
+                Ok(Refinement {
+                    id: det.id.clone(),
+                    category,
+                    trajectory: traj.poses,
+                    points_in: det.points.len(),
+                    points_dropped: dropped,
+                })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn detection_seeds_differ_by_seed_index_and_id() {
+        let s = detection_seed(7, 0, "a");
+        assert_eq!(s, detection_seed(7, 0, "a"));
+        assert_ne!(s, detection_seed(8, 0, "a"));
+        assert_ne!(s, detection_seed(7, 1, "a"));
+        assert_ne!(s, detection_seed(7, 0, "b"));
+    }
+}
