@@ -7,6 +7,7 @@
 //! `Detection`, `RefineOptions`, `Refinement`, `RefineError`, `PoseRefiner`.
 
 mod georef;
+pub mod parity;
 pub mod sampling;
 pub mod update;
 

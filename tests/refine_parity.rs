@@ -1,0 +1,69 @@
+//! Parity of the full refiner with the authors' release, recorded in the shared
+//! fixture: step-1 head outputs and the estimate after each of the 4 steps, for both
+//! the safetensors and the PyTorch-checkpoint copy of the weights.
+
+use candle_core::Device;
+use georef::model::{Config, GeoRef};
+use georef::priors::Priors;
+use georef::refine::parity::ParityFixture;
+use georef::refine::GeoRefRefiner;
+use std::path::Path;
+
+const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/georef_parity");
+
+#[test]
+fn fixture_is_read_in_full() {
+    let f = ParityFixture::load(Path::new(FIXTURE), 512).unwrap();
+    assert_eq!(f.inputs.len(), 4);
+    assert_eq!(f.iterations(), 4);
+    assert!(f.first_heads.is_some());
+    for inp in &f.inputs {
+        assert_eq!((inp.observed.len(), inp.prior.len()), (512, 512));
+        assert!(inp.fx > 100.0 && inp.fy > 100.0);
+        assert!(inp.initial.translation.z > 0.0);
+    }
+    // A network built for another point count is refused with the key and both shapes.
+    let err = ParityFixture::load(Path::new(FIXTURE), 256).unwrap_err().to_string();
+    assert!(err.contains("input.observed") && err.contains("256"), "{err}");
+}
+
+fn check(weights: &str) {
+    let cfg = Config::paper();
+    let model = GeoRef::load(&cfg, &Path::new(FIXTURE).join(weights), &Device::Cpu).unwrap();
+    let refiner = GeoRefRefiner::new(model, Priors::empty(), Device::Cpu);
+    let fixture = ParityFixture::load(Path::new(FIXTURE), cfg.num_points()).unwrap();
+    let results: Vec<_> = refiner
+        .refine_sampled(&fixture.inputs, 4)
+        .into_iter()
+        .map(|r| r.unwrap())
+        .collect();
+    for r in &results {
+        assert_eq!(r.poses.len(), 5);
+        assert_eq!(r.heads.len(), 4);
+    }
+    let deviations = fixture.deviations(&results);
+    assert_eq!(deviations.len(), 3 + 3 * 4, "every quantity and step is compared");
+    for d in &deviations {
+        let tolerance = match d.quantity {
+            "rotation" | "rot6d" | "dt" => 1e-4,
+            "translation" | "size" | "ds" => 1e-5,
+            other => panic!("unexpected quantity {other}"),
+        };
+        eprintln!("{weights}: {} step {}: {:.3e}", d.quantity, d.iteration, d.max_abs);
+        assert!(d.max_abs <= tolerance, "{weights}: {} at step {}: {} > {tolerance}", d.quantity, d.iteration, d.max_abs);
+    }
+    // The weights are random, so the recorded steps do move the estimate: parity is
+    // not met trivially by returning the input.
+    let moved = results[0].poses[4].translation - fixture.inputs[0].initial.translation;
+    assert!(moved.amax() > 1e-3, "{moved}");
+}
+
+#[test]
+fn parity_with_safetensors_weights() {
+    check("weights.safetensors");
+}
+
+#[test]
+fn parity_with_pytorch_checkpoint_weights() {
+    check("weights.pth");
+}
