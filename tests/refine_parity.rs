@@ -27,6 +27,26 @@ fn fixture_is_read_in_full() {
     assert!(err.contains("input.observed") && err.contains("256"), "{err}");
 }
 
+/// The pose update alone, checked against the release: the recorded step-1 head
+/// outputs applied to the recorded input give the recorded step-1 estimate.
+#[test]
+fn recorded_heads_reproduce_the_recorded_first_step() {
+    use georef::refine::update::{rot6d_to_matrix, update_translation};
+    let f = ParityFixture::load(Path::new(FIXTURE), 512).unwrap();
+    let heads = f.first_heads.as_ref().unwrap();
+    for ((inp, h), want) in f.inputs.iter().zip(heads).zip(&f.expected[0]) {
+        let delta = rot6d_to_matrix(&h.rot6d.map(f64::from)).unwrap();
+        let rotation = delta * inp.initial.rotation;
+        let translation = update_translation(&inp.initial.translation, &h.dt.map(f64::from), inp.fx, inp.fy).unwrap();
+        let size = inp.initial.size + nalgebra::Vector3::from(h.ds.map(f64::from));
+        assert!((rotation - want.rotation).amax() < 1e-5, "{rotation} vs {}", want.rotation);
+        assert!((translation - want.translation).amax() < 1e-6, "{translation} vs {}", want.translation);
+        assert!((size - want.size).amax() < 1e-6, "{size} vs {}", want.size);
+        // And the step does something: this is not the identity.
+        assert!((want.translation - inp.initial.translation).amax() > 1e-4);
+    }
+}
+
 fn check(weights: &str) {
     let cfg = Config::paper();
     let model = GeoRef::load(&cfg, &Path::new(FIXTURE).join(weights), &Device::Cpu).unwrap();
