@@ -170,3 +170,27 @@ fn load_dir_fails_when_a_category_is_missing() {
     let err = Priors::load_dir(dir.path()).unwrap_err();
     assert!(err.to_string().contains("bottle"), "{err}");
 }
+
+#[test]
+fn ascii_with_crlf_line_ends_and_a_binary_list_in_the_vertex_element() {
+    let crlf = b"ply\r\nformat ascii 1.0\r\nelement vertex 1\r\nproperty float x\r\nproperty float y\r\nproperty float z\r\nend_header\r\n0.5 -0.5 0.25\r\n";
+    assert_eq!(parse_vertices(crlf).unwrap(), vec![nalgebra::Point3::new(0.5, -0.5, 0.25)]);
+    let mut f = header(
+        "binary_little_endian",
+        2,
+        "property list uchar ushort tags\nproperty float x\nproperty float y\nproperty float z\n",
+        "",
+    );
+    for (n, p) in [(2u8, POINTS[0]), (0u8, POINTS[1])] {
+        f.push(n);
+        for k in 0..n {
+            f.extend(u16::from(k).to_le_bytes());
+        }
+        for c in p {
+            f.extend((c as f32).to_le_bytes());
+        }
+    }
+    let got = parse_vertices(&f).unwrap();
+    assert_eq!(got.len(), 2);
+    assert!((got[1].x - POINTS[1][0]).abs() < 1e-7);
+}
