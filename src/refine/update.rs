@@ -45,13 +45,13 @@ pub fn rot6d_to_matrix(rot6d: &[f64; 6]) -> Result<Matrix3<f64>, String> {
     let a = Vector3::new(rot6d[0], rot6d[1], rot6d[2]);
     let b = Vector3::new(rot6d[3], rot6d[4], rot6d[5]);
     let na = a.norm();
-    if !(na > f64::EPSILON) || !na.is_finite() {
+    if !na.is_finite() || na <= f64::EPSILON {
         return Err(format!("rot6d first vector has norm {na:.3e}"));
     }
     let x = a / na;
     let c = x.cross(&b);
     let nc = c.norm();
-    if !(nc > f64::EPSILON) || !nc.is_finite() {
+    if !nc.is_finite() || nc <= f64::EPSILON {
         return Err(format!("rot6d vectors are parallel (|x̂ × b| = {nc:.3e})"));
     }
     let z = c / nc;
