@@ -1,56 +1,22 @@
 //! The GeoReF network in candle (feature net, HS-layers, heads), ignorant of ROS.
 //!
-//! PLACEHOLDER API (the model work replaces the bodies and may add items, but keeps
-//! these signatures so the refiner and training can code against them).
+//! Two forward paths compute the same outputs: [`GeoRef::forward_train`], candle modules
+//! named as the release's state dict (trainable through a `VarMap`), and
+//! [`GeoRef::forward`], fused CPU kernels on row-major buffers with every cloud of the
+//! batch stacked so that each 1x1 conv is one gemm.
 
-use candle_core::{Device, Result, Tensor};
-use std::path::Path;
+mod config;
+mod conv;
+mod fast;
+mod feat_net;
+mod georef;
+mod head;
+mod hs_layer;
+pub mod kernels;
+pub mod knn;
+mod lat;
+mod weights;
 
-/// Network widths and sizes; saved as JSON beside every weights file we ship.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Config {}
-
-impl Config {
-    /// The release's exact widths (loads `real275_model.pth` and the parity fixture).
-    pub fn paper() -> Config {
-        todo!()
-    }
-    /// Narrow widths for fast CPU inference.
-    pub fn compact() -> Config {
-        todo!()
-    }
-    /// Number of observed (and of prior) points per cloud the heads were built for.
-    pub fn num_points(&self) -> usize {
-        todo!()
-    }
-}
-
-/// The heads' raw outputs of one refinement step, each with the batch first.
-#[derive(Debug, Clone)]
-pub struct HeadOutputs {
-    /// (B, 6): the two rot6d vectors (a, b).
-    pub rot6d: Tensor,
-    /// (B, 3): the image-space translation update (vx, vy, vz).
-    pub dt: Tensor,
-    /// (B, 3): the size update Δs (metres).
-    pub ds: Tensor,
-}
-
-/// The GeoReF network.
-pub struct GeoRef {}
-
-impl GeoRef {
-    /// Loads weights (safetensors or a PyTorch checkpoint) for the given config.
-    pub fn load(_cfg: &Config, _weights: &Path, _device: &Device) -> anyhow::Result<GeoRef> {
-        todo!()
-    }
-    /// The config this network was built with.
-    pub fn config(&self) -> &Config {
-        todo!()
-    }
-    /// Fast inference: `obs` (B, N, 3) = O - t0, `prior` (B, N, 3) = R0 (s0 ⊙ p),
-    /// `size` (B, 3) = s0, all f32.
-    pub fn forward(&self, _obs: &Tensor, _prior: &Tensor, _size: &Tensor) -> Result<HeadOutputs> {
-        todo!()
-    }
-}
+pub use config::{Config, ConfigError};
+pub use georef::{DenseFeatures, GeoRef, HeadOutputs};
+pub use weights::{load_checkpoint, validate_shapes, WeightsError};

@@ -1,0 +1,373 @@
+//! Fused CPU kernels of the fast inference path, on row-major f32 buffers
+//! (rows = points of all clouds stacked, columns = channels).
+//!
+//! The hot loops are written once and compiled twice: for the baseline target and, picked
+//! at run time, with AVX2 (no FMA contraction happens either way, so both give identical
+//! results).
+
+use rayon::prelude::*;
+
+/// A read-only strided matrix view.
+#[derive(Clone, Copy)]
+pub struct Mat<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    rs: isize,
+    cs: isize,
+}
+
+impl<'a> Mat<'a> {
+    /// A view with row stride `rs` and column stride `cs` (both non-negative).
+    pub fn new(data: &'a [f32], rows: usize, cols: usize, rs: isize, cs: isize) -> Self {
+        assert!(rs >= 0 && cs >= 0);
+        if rows > 0 && cols > 0 {
+            let last = (rows - 1) * rs as usize + (cols - 1) * cs as usize;
+            assert!(last < data.len(), "matrix view exceeds its buffer");
+        }
+        Mat { data, rows, cols, rs, cs }
+    }
+
+    /// A contiguous row-major view.
+    pub fn rows(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self::new(data, rows, cols, cols as isize, 1)
+    }
+}
+
+/// A mutable row-major view with row stride `rs`.
+pub struct MatMut<'a> {
+    data: &'a mut [f32],
+    rows: usize,
+    cols: usize,
+    rs: isize,
+}
+
+impl<'a> MatMut<'a> {
+    /// A view of `rows` × `cols` with row stride `rs`.
+    pub fn new(data: &'a mut [f32], rows: usize, cols: usize, rs: isize) -> Self {
+        assert!(rs >= cols as isize);
+        if rows > 0 && cols > 0 {
+            assert!((rows - 1) * rs as usize + cols <= data.len(), "matrix view exceeds its buffer");
+        }
+        MatMut { data, rows, cols, rs }
+    }
+}
+
+/// `dst = a · b`, or `dst += a · b` when `accumulate`; multi-threaded for large products.
+pub fn gemm(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
+    assert!(a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows, "gemm shape mismatch");
+    let (m, n, k) = (dst.rows, dst.cols, a.cols);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            for r in 0..m {
+                dst.data[r * dst.rs as usize..r * dst.rs as usize + n].fill(0.0);
+            }
+        }
+        return;
+    }
+    let par = if m * n * k >= 1 << 18 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the views' constructors checked that every addressed element lies inside its
+    // buffer, `dst` is borrowed mutably and cannot alias `a` or `b`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.data.as_mut_ptr(),
+            1,
+            dst.rs,
+            accumulate,
+            a.data.as_ptr(),
+            a.cs,
+            a.rs,
+            b.data.as_ptr(),
+            b.cs,
+            b.rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        );
+    }
+}
+
+/// `y = x · wt + bias` for row-major `x` (rows × k) and `wt` (k × n), optionally ReLU.
+pub fn linear(x: &[f32], rows: usize, k: usize, wt: &[f32], bias: Option<&[f32]>, n: usize, relu: bool) -> Vec<f32> {
+    let mut y = vec![0f32; rows * n];
+    if let Some(b) = bias {
+        y.par_chunks_mut(n).for_each(|r| r.copy_from_slice(b));
+    }
+    gemm(MatMut::new(&mut y, rows, n, n as isize), Mat::rows(x, rows, k), Mat::rows(wt, k, n), bias.is_some());
+    if relu {
+        relu_inplace(&mut y);
+    }
+    y
+}
+
+/// In-place ReLU.
+pub fn relu_inplace(x: &mut [f32]) {
+    x.par_chunks_mut(1 << 14).for_each(|c| c.iter_mut().for_each(|v| *v = v.max(0.0)));
+}
+
+/// Column-wise maximum over each block of `n` consecutive rows (one block per cloud):
+/// `x` is (clouds·n) × c, the result clouds × c.
+pub fn max_over_points(x: &[f32], clouds: usize, n: usize, c: usize) -> Vec<f32> {
+    let mut out = vec![f32::NEG_INFINITY; clouds * c];
+    out.par_chunks_mut(c).enumerate().for_each(|(cl, o)| {
+        for r in 0..n {
+            let row = &x[(cl * n + r) * c..(cl * n + r + 1) * c];
+            o.iter_mut().zip(row).for_each(|(m, &v)| *m = m.max(v));
+        }
+    });
+    out
+}
+
+/// Geometry shared by the graph operations of one HS-layer call: the vertices (rows × 3,
+/// `n` per cloud) and each row's `k` neighbours (indices local to the cloud).
+#[derive(Clone, Copy)]
+pub struct Graph<'a> {
+    /// Vertices, rows × 3.
+    pub v: &'a [f32],
+    /// Neighbour indices, rows × k.
+    pub nbr: &'a [u32],
+    /// Points per cloud.
+    pub n: usize,
+    /// Neighbours per point.
+    pub k: usize,
+}
+
+/// The HS-layer's support aggregation for all rows, without materialising the
+/// (neighbours × supports × channels) products: for each row i and channel c,
+/// `out[i, c] = centre[i, c] + mean_s max_j relu(d_ij · dir[:, s·C + c]) · sup[j, s·C + c]`,
+/// with `d_ij` the unit direction to neighbour j. `y` holds `[centre | support]`
+/// ((S+1)·C columns); `None` is the surface layer (no centre, support ≡ 1).
+pub fn hs_aggregate(g: Graph<'_>, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, out: &mut [f32]) {
+    let sc = s * c;
+    assert!(dirs.len() == 3 * sc && out.len() * 3 == g.v.len() * c && g.nbr.len() * c == out.len() * g.k);
+    out.par_chunks_mut(c * 16).enumerate().for_each(|(blk, o)| {
+        let mut acc = vec![0f32; sc];
+        for (r, orow) in o.chunks_mut(c).enumerate() {
+            let i = blk * 16 + r;
+            hs_row(g, i, dirs, c, s, y, &mut acc, orow);
+        }
+    });
+}
+
+#[inline]
+fn hs_row(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { hs_row_avx2(g, i, dirs, c, s, y, acc, out) };
+        return;
+    }
+    hs_row_generic(g, i, dirs, c, s, y, acc, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn hs_row_avx2(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
+    hs_row_generic(g, i, dirs, c, s, y, acc, out)
+}
+
+#[inline(always)]
+fn hs_row_generic(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
+    let sc = s * c;
+    let base = (i / g.n) * g.n;
+    let (d0, rest) = dirs.split_at(sc);
+    let (d1, d2) = rest.split_at(sc);
+    let vi = &g.v[3 * i..3 * i + 3];
+    for (jn, &j) in g.nbr[i * g.k..(i + 1) * g.k].iter().enumerate() {
+        let jr = base + j as usize;
+        let vj = &g.v[3 * jr..3 * jr + 3];
+        let (dx, dy, dz) = (vj[0] - vi[0], vj[1] - vi[1], vj[2] - vi[2]);
+        // F.normalize: divide by max(|d|, 1e-12), so a coincident neighbour gives 0.
+        let len = (dx * dx + dy * dy + dz * dz).sqrt().max(1e-12);
+        let (dx, dy, dz) = (dx / len, dy / len, dz / len);
+        match y {
+            Some(y) => {
+                let w = (s + 1) * c;
+                let sup = &y[jr * w + c..jr * w + w];
+                let it = acc.iter_mut().zip(sup).zip(d0.iter().zip(d1).zip(d2));
+                if jn == 0 {
+                    it.for_each(|((a, &sv), ((&a0, &a1), &a2))| *a = (dx * a0 + dy * a1 + dz * a2).max(0.0) * sv);
+                } else {
+                    it.for_each(|((a, &sv), ((&a0, &a1), &a2))| *a = a.max((dx * a0 + dy * a1 + dz * a2).max(0.0) * sv));
+                }
+            }
+            None => {
+                let it = acc.iter_mut().zip(d0.iter().zip(d1).zip(d2));
+                if jn == 0 {
+                    it.for_each(|(a, ((&a0, &a1), &a2))| *a = (dx * a0 + dy * a1 + dz * a2).max(0.0));
+                } else {
+                    it.for_each(|(a, ((&a0, &a1), &a2))| *a = a.max((dx * a0 + dy * a1 + dz * a2).max(0.0)));
+                }
+            }
+        }
+    }
+    out.fill(0.0);
+    for sup in acc.chunks(c) {
+        out.iter_mut().zip(sup).for_each(|(o, &a)| *o += a);
+    }
+    let inv = s as f32;
+    match y {
+        Some(y) => {
+            let centre = &y[i * (s + 1) * c..i * (s + 1) * c + c];
+            out.iter_mut().zip(centre).for_each(|(o, &ce)| *o = ce + *o / inv);
+        }
+        None => out.iter_mut().for_each(|o| *o /= inv),
+    }
+}
+
+/// The ORL's global feature per cloud: the mean over points of the maximum over each
+/// point's neighbours of `f0` (rows × c); returns clouds × c.
+pub fn orl_global(g: Graph<'_>, f0: &[f32], c: usize) -> Vec<f32> {
+    let clouds = f0.len() / (c * g.n);
+    let mut out = vec![0f32; clouds * c];
+    out.par_chunks_mut(c).enumerate().for_each(|(cl, o)| {
+        let base = cl * g.n;
+        let mut sum = vec![0f64; c];
+        let mut m = vec![0f32; c];
+        for i in base..base + g.n {
+            for (jn, &j) in g.nbr[i * g.k..(i + 1) * g.k].iter().enumerate() {
+                let row = &f0[(base + j as usize) * c..(base + j as usize + 1) * c];
+                if jn == 0 {
+                    m.copy_from_slice(row);
+                } else {
+                    m.iter_mut().zip(row).for_each(|(a, &v)| *a = a.max(v));
+                }
+            }
+            sum.iter_mut().zip(&m).for_each(|(s, &v)| *s += v as f64);
+        }
+        o.iter_mut().zip(&sum).for_each(|(o, &s)| *o = (s / g.n as f64) as f32);
+    });
+    out
+}
+
+/// GroupNorm (per detection, over its two clouds' rows) followed by the erf GELU, in
+/// place on columns `col0..col0 + d` of `x` (row stride `ld`). Rows are grouped by cloud:
+/// detection b owns clouds b and `batch + b`, `n` rows each.
+#[allow(clippy::too_many_arguments)]
+pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize) {
+    let cg = d / groups;
+    let rows_of = |b: usize| (b * n..(b + 1) * n).chain((batch + b) * n..(batch + b + 1) * n);
+    // Per-channel scale and shift for each detection.
+    let mut affine = vec![(0f32, 0f32); batch * d];
+    for b in 0..batch {
+        let mut sum = vec![0f64; d];
+        let mut sq = vec![0f64; d];
+        for r in rows_of(b) {
+            let row = &x[r * ld + col0..r * ld + col0 + d];
+            for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
+                *s += v as f64;
+                *q += (v as f64) * (v as f64);
+            }
+        }
+        let count = (2 * n * cg) as f64;
+        for gi in 0..groups {
+            let s: f64 = sum[gi * cg..(gi + 1) * cg].iter().sum();
+            let q: f64 = sq[gi * cg..(gi + 1) * cg].iter().sum();
+            let mean = s / count;
+            let var = (q / count - mean * mean).max(0.0);
+            let rstd = 1.0 / (var + eps).sqrt();
+            for ch in gi * cg..(gi + 1) * cg {
+                let a = rstd * gamma[ch] as f64;
+                affine[b * d + ch] = (a as f32, (beta[ch] as f64 - mean * a) as f32);
+            }
+        }
+    }
+    x.par_chunks_mut(ld).enumerate().for_each(|(r, row)| {
+        let b = (r / n) % batch;
+        gelu_affine_row(&mut row[col0..col0 + d], &affine[b * d..(b + 1) * d]);
+    });
+}
+
+#[inline]
+fn gelu_affine_row(row: &mut [f32], affine: &[(f32, f32)]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { gelu_affine_row_avx2(row, affine) };
+        return;
+    }
+    gelu_affine_row_generic(row, affine)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn gelu_affine_row_avx2(row: &mut [f32], affine: &[(f32, f32)]) {
+    gelu_affine_row_generic(row, affine)
+}
+
+#[inline(always)]
+fn gelu_affine_row_generic(row: &mut [f32], affine: &[(f32, f32)]) {
+    row.iter_mut().zip(affine).for_each(|(v, &(a, b))| *v = gelu(*v * a + b));
+}
+
+/// GELU in its erf form (PyTorch's default): `0.5 x (1 + erf(x / √2))`.
+#[inline(always)]
+pub fn gelu(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
+}
+
+/// erf to 1.5e-7 absolute (Abramowitz & Stegun 7.1.26), branch-free so it vectorises.
+#[inline(always)]
+pub fn erf(x: f32) -> f32 {
+    let ax = x.abs();
+    let t = 1.0 / (1.0 + 0.327_591_1 * ax);
+    let poly = t * (0.254_829_6 + t * (-0.284_496_74 + t * (1.421_413_7 + t * (-1.453_152 + t * 1.061_405_4))));
+    let y = 1.0 - poly * exp_nonpositive(-ax * ax);
+    y.copysign(x)
+}
+
+/// `e^z` for z ≤ 0 to about 2 ulp, branch-free: z = n ln2 + r, e^r by its Taylor series.
+#[inline(always)]
+fn exp_nonpositive(z: f32) -> f32 {
+    let z = z.max(-87.0);
+    // Round to nearest by the 1.5·2^23 trick (no SSE4.1 rounding instruction needed).
+    const MAGIC: f32 = 12_582_912.0;
+    let n = (z * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
+    let r = (z - n * 0.693_145_75) - n * 1.428_606_8e-6;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    p * scale
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn erf_and_exp_are_accurate() {
+        let mut worst_erf = 0f64;
+        let mut worst_exp = 0f64;
+        for i in -4000..=4000 {
+            let x = i as f64 * 0.002;
+            let e = candle_core::cpu::erf::erf_f64(x);
+            worst_erf = worst_erf.max((erf(x as f32) as f64 - e).abs());
+            let z = -(i.abs() as f64) * 0.02;
+            let ez = z.exp();
+            worst_exp = worst_exp.max(((exp_nonpositive(z as f32) as f64 - ez) / ez).abs());
+        }
+        assert!(worst_erf < 3e-7, "erf error {worst_erf}");
+        assert!(worst_exp < 1e-6, "exp error {worst_exp}");
+    }
+
+    #[test]
+    fn gemm_accumulates_and_transposes() {
+        let a = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0]; // 2 x 3
+        let mut c = vec![1.0f32; 4];
+        // a · aᵀ via a transposed view, added to ones.
+        gemm(MatMut::new(&mut c, 2, 2, 2), Mat::rows(&a, 2, 3), Mat::new(&a, 3, 2, 1, 3), true);
+        assert_eq!(c, vec![15.0, 33.0, 33.0, 78.0]);
+    }
+}

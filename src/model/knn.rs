@@ -1,0 +1,131 @@
+//! k-nearest-neighbour selection inside one cloud, the point itself excluded.
+//!
+//! The release takes the `k + 1` smallest squared distances and drops the first, which is
+//! the point itself unless rounding puts a coincident point ahead of it; excluding the
+//! point by index gives the same set in every case but that one (where the coincident
+//! point's features equal the point's own). Both the differentiable and the fast path use
+//! these functions, so they always agree on neighbours given equal inputs.
+
+use super::kernels::{gemm, Mat, MatMut};
+use rayon::prelude::*;
+
+/// Keeps the `k` smallest `(distance, index)` pairs seen, ascending; ties keep the lower
+/// index, since candidates arrive in index order and only a strictly smaller one enters.
+struct TopK<'a> {
+    dist: &'a mut [f32],
+    idx: &'a mut [u32],
+    len: usize,
+}
+
+impl<'a> TopK<'a> {
+    fn new(dist: &'a mut [f32], idx: &'a mut [u32]) -> Self {
+        TopK { dist, idx, len: 0 }
+    }
+
+    #[inline]
+    fn push(&mut self, d: f32, j: u32) {
+        let k = self.dist.len();
+        if self.len == k {
+            // NaN compares false and never displaces a neighbour once the buffer is full.
+            if !(d < self.dist[k - 1]) {
+                return;
+            }
+            self.len -= 1;
+        }
+        let mut p = self.len;
+        while p > 0 && !(self.dist[p - 1] <= d) {
+            self.dist[p] = self.dist[p - 1];
+            self.idx[p] = self.idx[p - 1];
+            p -= 1;
+        }
+        self.dist[p] = d;
+        self.idx[p] = j;
+        self.len += 1;
+    }
+}
+
+/// For every point of one cloud (`x`: n × 3, row-major), the indices of its `k` nearest
+/// other points by squared Euclidean distance, into `out` (n × k).
+pub fn knn_points_cloud(x: &[f32], k: usize, out: &mut [u32]) {
+    let n = x.len() / 3;
+    debug_assert!(k < n && out.len() == n * k);
+    out.par_chunks_mut(k).enumerate().for_each(|(i, row)| {
+        let (xi, yi, zi) = (x[3 * i], x[3 * i + 1], x[3 * i + 2]);
+        let mut dist = [0f32; 64];
+        let mut top = TopK::new(&mut dist[..k], row);
+        for j in 0..n {
+            if j == i {
+                continue;
+            }
+            let (dx, dy, dz) = (x[3 * j] - xi, x[3 * j + 1] - yi, x[3 * j + 2] - zi);
+            top.push(dx * dx + dy * dy + dz * dz, j as u32);
+        }
+    });
+}
+
+/// Like [`knn_points_cloud`] for `clouds` consecutive clouds of `n` points each; the
+/// indices are local to each cloud.
+pub fn knn_points(x: &[f32], clouds: usize, n: usize, k: usize, out: &mut [u32]) {
+    for c in 0..clouds {
+        knn_points_cloud(&x[c * n * 3..(c + 1) * n * 3], k, &mut out[c * n * k..(c + 1) * n * k]);
+    }
+}
+
+/// Neighbours by feature distance `|a|² + |b|² − 2 a·b` (the release's formula, the inner
+/// products from one gemm per cloud) for `clouds` clouds of `n` rows of width `d` in `x`
+/// (row stride `ld`); indices local to each cloud, into `out` (clouds·n × k).
+pub fn knn_features(x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: usize, out: &mut [u32]) {
+    let mut gram = vec![0f32; n * n];
+    let mut sq = vec![0f32; n];
+    for c in 0..clouds {
+        let f = &x[c * n * ld..];
+        for (i, s) in sq.iter_mut().enumerate() {
+            *s = f[i * ld..i * ld + d].iter().map(|v| v * v).sum();
+        }
+        let a = Mat::new(f, n, d, ld as isize, 1);
+        let bt = Mat::new(f, d, n, 1, ld as isize);
+        gemm(MatMut::new(&mut gram, n, n, n as isize), a, bt, false);
+        let (gram, sq) = (&gram, &sq);
+        out[c * n * k..(c + 1) * n * k].par_chunks_mut(k).enumerate().for_each(|(i, row)| {
+            let mut dist = [0f32; 64];
+            let mut top = TopK::new(&mut dist[..k], row);
+            let g = &gram[i * n..(i + 1) * n];
+            for j in 0..n {
+                if j != i {
+                    top.push(sq[i] + sq[j] - 2.0 * g[j], j as u32);
+                }
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn excludes_self_and_orders_by_distance() {
+        // Points on a line at 0, 1, 3, 6, 10: neighbours of 3 are 1 (d=2), 6 (3), 0 (3 → tie, lower index 0 first).
+        let xs = [0.0f32, 1.0, 3.0, 6.0, 10.0];
+        let pts: Vec<f32> = xs.iter().flat_map(|&x| [x, 0.0, 0.0]).collect();
+        let mut out = vec![0u32; 5 * 3];
+        knn_points(&pts, 1, 5, 3, &mut out);
+        assert_eq!(&out[6..9], &[1, 0, 3]);
+        for i in 0..5 {
+            assert!(!out[i * 3..i * 3 + 3].contains(&(i as u32)));
+        }
+        let mut feat_out = vec![0u32; 5 * 3];
+        knn_features(&pts, 3, 3, 1, 5, 3, &mut feat_out);
+        assert_eq!(out, feat_out);
+    }
+
+    #[test]
+    fn duplicates_and_nan_keep_valid_indices() {
+        let pts = vec![1.0f32, 2.0, 3.0, 1.0, 2.0, 3.0, f32::NAN, 0.0, 0.0, 5.0, 5.0, 5.0];
+        let mut out = vec![0u32; 4 * 2];
+        knn_points(&pts, 1, 4, 2, &mut out);
+        assert_eq!(out[0], 1);
+        assert_eq!(out[2], 0);
+        assert!(out.iter().all(|&j| j < 4));
+    }
+}
