@@ -1,1 +1,46 @@
-fn main() {}
+//! Forward latency of the fast inference path: presets paper (the parity fixture's
+//! weights) and compact (random weights), batch 1 and 8, on the fixture's inputs.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarMap;
+use criterion::{criterion_group, criterion_main, Criterion};
+use georef::model::{Config, GeoRef};
+use std::path::PathBuf;
+
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/georef_parity")).join(name)
+}
+
+/// Focalized inputs for `batch` detections (the fixture's cases repeated), `n` points each.
+fn inputs(batch: usize, n: usize) -> (Tensor, Tensor, Tensor) {
+    let t = candle_core::safetensors::load(fixture("cases.safetensors"), &Device::Cpu).unwrap();
+    let get = |k: &str| t[k].to_dtype(DType::F32).unwrap();
+    let cases = get("input.observed").dim(0).unwrap();
+    let idx = Tensor::from_vec((0..batch as u32).map(|i| i % cases as u32).collect::<Vec<_>>(), batch, &Device::Cpu).unwrap();
+    let pick = |k: &str| get(k).index_select(&idx, 0).unwrap();
+    let (o, p) = (pick("input.observed").narrow(1, 0, n).unwrap(), pick("input.prior").narrow(1, 0, n).unwrap());
+    let (r, tr, s) = (pick("input.rotation"), pick("input.translation"), pick("input.size"));
+    let obs = o.broadcast_sub(&tr.unsqueeze(1).unwrap()).unwrap();
+    let prior = p.broadcast_mul(&s.unsqueeze(1).unwrap()).unwrap().matmul(&r.transpose(1, 2).unwrap()).unwrap();
+    (obs, prior, s)
+}
+
+fn bench(c: &mut Criterion) {
+    let paper = GeoRef::load(&Config::paper(), &fixture("weights.safetensors"), &Device::Cpu).unwrap();
+    let varmap = VarMap::new();
+    let compact = GeoRef::from_varmap(&Config::compact(), &varmap, &Device::Cpu).unwrap();
+    let mut group = c.benchmark_group("forward");
+    group.sample_size(20);
+    for (name, net) in [("paper", &paper), ("compact", &compact)] {
+        for batch in [1usize, 8] {
+            let (obs, prior, size) = inputs(batch, net.config().num_points());
+            group.bench_function(format!("{name}/b{batch}"), |b| {
+                b.iter(|| net.forward(&obs, &prior, &size).unwrap())
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

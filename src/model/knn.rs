@@ -71,30 +71,56 @@ pub fn knn_points(x: &[f32], clouds: usize, n: usize, k: usize, out: &mut [u32])
     }
 }
 
-/// Neighbours by feature distance `|a|² + |b|² − 2 a·b` (the release's formula, the inner
-/// products from one gemm per cloud) for `clouds` clouds of `n` rows of width `d` in `x`
+/// Extra candidates taken from the gemm-based ranking and re-ranked by exact distance.
+const RERANK: usize = 4;
+
+/// Neighbours by feature distance for `clouds` clouds of `n` rows of width `d` in `x`
 /// (row stride `ld`); indices local to each cloud, into `out` (clouds·n × k).
+///
+/// The release ranks by `|a|² + |b|² − 2 a·b`, whose f32 cancellation error is relative to
+/// `|a|²`, so near-tied neighbours flip between any two implementations. Here the same
+/// formula (from one gemm per cloud) runs on mean-centred features, which shrinks that
+/// error, and the best `k + 4` candidates are re-ranked by the exact `Σ (a − b)²`: the
+/// result is the true neighbour set unless two distances agree to about 1e-7.
 pub fn knn_features(x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: usize, out: &mut [u32]) {
+    let kc = (k + RERANK).min(n - 1);
     let mut gram = vec![0f32; n * n];
+    let mut xc = vec![0f32; n * d];
     let mut sq = vec![0f32; n];
     for c in 0..clouds {
         let f = &x[c * n * ld..];
-        for (i, s) in sq.iter_mut().enumerate() {
-            *s = f[i * ld..i * ld + d].iter().map(|v| v * v).sum();
+        let mut mean = vec![0f64; d];
+        for i in 0..n {
+            mean.iter_mut().zip(&f[i * ld..i * ld + d]).for_each(|(m, &v)| *m += v as f64);
         }
-        let a = Mat::new(f, n, d, ld as isize, 1);
-        let bt = Mat::new(f, d, n, 1, ld as isize);
-        gemm(MatMut::new(&mut gram, n, n, n as isize), a, bt, false);
-        let (gram, sq) = (&gram, &sq);
+        let mean: Vec<f32> = mean.iter().map(|m| (m / n as f64) as f32).collect();
+        for i in 0..n {
+            let row = &mut xc[i * d..(i + 1) * d];
+            row.iter_mut().zip(&f[i * ld..i * ld + d]).zip(&mean).for_each(|((o, &v), &m)| *o = v - m);
+            sq[i] = row.iter().map(|v| v * v).sum();
+        }
+        gemm(MatMut::new(&mut gram, n, n, n as isize), Mat::rows(&xc, n, d), Mat::new(&xc, d, n, 1, d as isize), false);
+        let (gram, sq, xc) = (&gram, &sq, &xc);
         out[c * n * k..(c + 1) * n * k].par_chunks_mut(k).enumerate().for_each(|(i, row)| {
-            let mut dist = [0f32; 64];
-            let mut top = TopK::new(&mut dist[..k], row);
+            let mut dist = [0f32; 64 + RERANK];
+            let mut idx = [0u32; 64 + RERANK];
+            let mut top = TopK::new(&mut dist[..kc], &mut idx[..kc]);
             let g = &gram[i * n..(i + 1) * n];
             for j in 0..n {
                 if j != i {
                     top.push(sq[i] + sq[j] - 2.0 * g[j], j as u32);
                 }
             }
+            let a = &xc[i * d..(i + 1) * d];
+            let mut exact: Vec<(f64, u32)> = idx[..kc]
+                .iter()
+                .map(|&j| {
+                    let b = &xc[j as usize * d..(j as usize + 1) * d];
+                    (a.iter().zip(b).map(|(&p, &q)| ((p - q) as f64).powi(2)).sum(), j)
+                })
+                .collect();
+            exact.sort_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+            row.iter_mut().zip(&exact).for_each(|(o, e)| *o = e.1);
         });
     }
 }
