@@ -24,16 +24,17 @@ impl<'a> TopK<'a> {
 
     #[inline]
     fn push(&mut self, d: f32, j: u32) {
+        // A NaN distance (from a NaN coordinate) ranks last instead of poisoning the order.
+        let d = if d.is_nan() { f32::INFINITY } else { d };
         let k = self.dist.len();
         if self.len == k {
-            // NaN compares false and never displaces a neighbour once the buffer is full.
-            if !(d < self.dist[k - 1]) {
+            if d >= self.dist[k - 1] {
                 return;
             }
             self.len -= 1;
         }
         let mut p = self.len;
-        while p > 0 && !(self.dist[p - 1] <= d) {
+        while p > 0 && self.dist[p - 1] > d {
             self.dist[p] = self.dist[p - 1];
             self.idx[p] = self.idx[p - 1];
             p -= 1;
