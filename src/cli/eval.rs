@@ -1,10 +1,68 @@
-//! PLACEHOLDER: replaced by the work that owns this subcommand.
+//! `georef eval`: the NOCS metrics of a bag's predictions or of a JSON results file.
+
+use std::path::PathBuf;
+
+use anyhow::Context as _;
+use clap::ArgGroup;
+
+use georef::eval::{self, FrameEval, Metrics};
+
+/// How the metrics are printed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// A text table: one row per category and the mean.
+    Table,
+    /// `{"mean": {...}, "per_class": {...}}`, in percent.
+    Json,
+}
 
 /// Arguments of this subcommand.
 #[derive(clap::Args)]
-pub struct Args {}
+#[command(group(ArgGroup::new("source").required(true).args(["bag", "json"])))]
+pub struct Args {
+    /// An MCAP bag (rosbag2 layout) holding predictions and ground truth.
+    pub bag: Option<PathBuf>,
+    /// A JSON results file: {"frames":[{"id", "gt":[...], "pred":[...]}]}.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// The Detection3DArray topic scored (e.g. /georef/detections for the initial poses).
+    #[arg(long, default_value = "/georef/refined")]
+    pub predictions: String,
+    /// The Detection3DArray topic of the ground truth.
+    #[arg(long, default_value = "/georef/ground_truth")]
+    pub ground_truth: String,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Table)]
+    pub format: Format,
+}
 
 /// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let frames = match (&args.json, &args.bag) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            eval::frames_from_json(&text).with_context(|| format!("in {}", path.display()))?
+        }
+        (None, Some(bag)) => frames_from_bag(bag, &args.predictions, &args.ground_truth)?,
+        (None, None) => anyhow::bail!("give a bag or --json FILE"),
+    };
+    let metrics = eval::evaluate(&frames);
+    print(&metrics, args.format)
+}
+
+fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {
+    match format {
+        Format::Table => print!("{}", metrics.table()),
+        Format::Json => {
+            if metrics.ignored_predictions > 0 {
+                tracing::warn!("{} predictions with a negative score ignored", metrics.ignored_predictions);
+            }
+            println!("{}", serde_json::to_string_pretty(metrics)?);
+        }
+    }
+    Ok(())
+}
+
+fn frames_from_bag(bag: &std::path::Path, _predictions: &str, _ground_truth: &str) -> anyhow::Result<Vec<FrameEval>> {
+    anyhow::bail!("{}: scoring bags needs the bag reader, which is not merged yet; use --json", bag.display())
 }

@@ -41,7 +41,7 @@ pub use input::{frames_from_json, pose_from_matrix4, InputError, PoseError};
 pub use metrics::{table_rows, ClassCounts, MetricSet, Metrics, METRIC_NAMES};
 
 /// A ground-truth object of a frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GroundTruth {
     /// Its category.
     pub category: Category,
@@ -53,7 +53,7 @@ pub struct GroundTruth {
 }
 
 /// A predicted object of a frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Prediction {
     /// Its category.
     pub category: Category,
