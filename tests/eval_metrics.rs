@@ -254,7 +254,7 @@ fn negative_scores_are_ignored() {
     want[..3].copy_from_slice(&[50.0; 3]);
     assert_set(class(&m, Category::Bowl), want, "bowl");
     assert_eq!(m.ignored_predictions, 2);
-    assert!(m.table().contains("2 predictions with a negative score ignored"));
+    assert!(m.table().contains("predictions ignored for a negative score: 2"));
 }
 
 #[test]

@@ -55,7 +55,7 @@ fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {
         Format::Table => print!("{}", metrics.table()),
         Format::Json => {
             if metrics.ignored_predictions > 0 {
-                tracing::warn!("{} predictions with a negative score ignored", metrics.ignored_predictions);
+                tracing::warn!("predictions ignored for a negative score: {}", metrics.ignored_predictions);
             }
             println!("{}", serde_json::to_string_pretty(metrics)?);
         }

@@ -114,17 +114,17 @@ struct FileJson {
 #[serde(deny_unknown_fields)]
 struct FrameJson {
     #[serde(default)]
-    gt: Vec<GtJson>,
+    gt: Vec<serde_json::Value>,
     #[serde(default)]
-    pred: Vec<PredJson>,
+    pred: Vec<serde_json::Value>,
 }
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct GtJson {
     class: String,
-    pose: [[f64; 4]; 4],
-    size: [f64; 3],
+    pose: Vec<Vec<f64>>,
+    size: Vec<f64>,
     #[serde(default = "visible")]
     handle_visible: bool,
 }
@@ -137,8 +137,8 @@ fn visible() -> bool {
 #[serde(deny_unknown_fields)]
 struct PredJson {
     class: String,
-    pose: [[f64; 4]; 4],
-    size: [f64; 3],
+    pose: Vec<Vec<f64>>,
+    size: Vec<f64>,
     score: f64,
 }
 
@@ -151,11 +151,20 @@ fn frame_name(value: &serde_json::Value, index: usize) -> String {
     }
 }
 
-fn object(class: &str, pose: &[[f64; 4]; 4], size: [f64; 3], strict_size: bool) -> Result<(Category, PoseEstimate), String> {
+/// Validates one object's class, pose and size.
+fn object(class: &str, pose: &[Vec<f64>], size: &[f64], strict_size: bool) -> Result<(Category, PoseEstimate), String> {
     let category: Category = class.parse().map_err(|e| format!("{e}"))?;
-    let size = Vector3::from(size);
+    if pose.len() != 4 || pose.iter().any(|row| row.len() != 4) {
+        let shape: Vec<usize> = pose.iter().map(Vec::len).collect();
+        return Err(format!("pose must be 4 rows of 4 numbers (row-major 4x4), got rows of lengths {shape:?}"));
+    }
+    let pose: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| pose[i][j]));
+    let &[sx, sy, sz] = size else {
+        return Err(format!("size must be 3 numbers, got {}", size.len()));
+    };
+    let size = Vector3::new(sx, sy, sz);
     check_size(&size, strict_size).map_err(|e| e.to_string())?;
-    let pose = pose_from_matrix4(pose, size).map_err(|e| e.to_string())?;
+    let pose = pose_from_matrix4(&pose, size).map_err(|e| e.to_string())?;
     Ok((category, pose))
 }
 
@@ -175,19 +184,23 @@ pub fn frames_from_json(text: &str) -> Result<Vec<FrameEval>, InputError> {
         let frame: FrameJson = serde_json::from_value(value).map_err(|e| fail(e.to_string()))?;
         let gt = frame
             .gt
-            .iter()
+            .into_iter()
             .enumerate()
-            .map(|(i, g)| {
-                let (category, pose) = object(&g.class, &g.pose, g.size, true).map_err(|r| fail(format!("gt[{i}]: {r}")))?;
+            .map(|(i, value)| {
+                let at = |r: String| fail(format!("gt[{i}]: {r}"));
+                let g: GtJson = serde_json::from_value(value).map_err(|e| at(e.to_string()))?;
+                let (category, pose) = object(&g.class, &g.pose, &g.size, true).map_err(at)?;
                 Ok(GroundTruth { category, pose, handle_visible: g.handle_visible })
             })
             .collect::<Result<Vec<_>, InputError>>()?;
         let pred = frame
             .pred
-            .iter()
+            .into_iter()
             .enumerate()
-            .map(|(i, p)| {
-                let (category, pose) = object(&p.class, &p.pose, p.size, false).map_err(|r| fail(format!("pred[{i}]: {r}")))?;
+            .map(|(i, value)| {
+                let at = |r: String| fail(format!("pred[{i}]: {r}"));
+                let p: PredJson = serde_json::from_value(value).map_err(|e| at(e.to_string()))?;
+                let (category, pose) = object(&p.class, &p.pose, &p.size, false).map_err(at)?;
                 Ok(Prediction { category, pose, score: p.score })
             })
             .collect::<Result<Vec<_>, InputError>>()?;

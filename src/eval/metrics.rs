@@ -156,7 +156,7 @@ impl Metrics {
             let _ = writeln!(out, "no ground truth for {}: counted as 0 in the mean", absent.join(", "));
         }
         if self.ignored_predictions > 0 {
-            let _ = writeln!(out, "{} predictions with a negative score ignored", self.ignored_predictions);
+            let _ = writeln!(out, "predictions ignored for a negative score: {}", self.ignored_predictions);
         }
         out
     }
