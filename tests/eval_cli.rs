@@ -6,10 +6,20 @@ use std::process::{Command, Output};
 
 use serde_json::{json, Value};
 
-const IDENTITY_AT_1M: [[f64; 4]; 4] = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]];
+const IDENTITY_AT_1M: [[f64; 4]; 4] = [
+    [1.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 1.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
 
 /// 90° about y, one metre ahead.
-const TURNED_AT_1M: [[f64; 4]; 4] = [[0.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]];
+const TURNED_AT_1M: [[f64; 4]; 4] = [
+    [0.0, 0.0, 1.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+    [-1.0, 0.0, 0.0, 1.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
 
 fn run(dir: &Path, doc: &str, extra: &[&str]) -> Output {
     let path = dir.join("results.json");
@@ -48,7 +58,20 @@ fn json_format_prints_the_issue_shape_in_percent() {
     let out = run(dir.path(), &sample().to_string(), &["--format", "json"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
-    let names = ["iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm", "5deg", "10deg", "2cm", "5cm"];
+    let names = [
+        "iou25",
+        "iou50",
+        "iou75",
+        "5deg2cm",
+        "5deg5cm",
+        "10deg2cm",
+        "10deg5cm",
+        "10deg10cm",
+        "5deg",
+        "10deg",
+        "2cm",
+        "5cm",
+    ];
     assert_eq!(v.as_object().unwrap().len(), 2);
     assert_eq!(v["per_class"].as_object().unwrap().len(), 6);
     for name in names {
@@ -88,7 +111,10 @@ fn table_format_lists_every_class_and_the_mean() {
     let text = String::from_utf8(out.stdout).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert!(lines[0].contains("IoU25") && lines[0].contains("10°10cm") && lines[0].contains("#gt"));
-    for (line, class) in lines[1..8].iter().zip(["bottle", "bowl", "camera", "can", "laptop", "mug", "mean"]) {
+    for (line, class) in lines[1..8]
+        .iter()
+        .zip(["bottle", "bowl", "camera", "can", "laptop", "mug", "mean"])
+    {
         assert!(line.starts_with(class), "{line}");
     }
     // camera: 100.0 everywhere, 1 gt, 2 predictions.
@@ -96,7 +122,11 @@ fn table_format_lists_every_class_and_the_mean() {
     assert_eq!(camera.len(), 15, "{}", lines[3]);
     assert!(camera[1..13].iter().all(|v| *v == "100.0"), "{}", lines[3]);
     assert_eq!(&camera[13..], ["1", "2"]);
-    assert!(lines[7].split_whitespace().skip(1).all(|v| v == "33.3"), "{}", lines[7]);
+    assert!(
+        lines[7].split_whitespace().skip(1).all(|v| v == "33.3"),
+        "{}",
+        lines[7]
+    );
     assert!(text.contains("no ground truth for bottle, bowl, can, laptop"));
 }
 
@@ -122,45 +152,77 @@ fn bad_input_is_a_clear_error_naming_the_frame() {
 
     // A scaled pose (sRT, as NOCS files hold): not a rotation.
     let mut doc = sample();
-    doc["frames"][0]["gt"][0]["pose"] = json!([[2.0, 0, 0, 0], [0, 2.0, 0, 0], [0, 0, 2.0, 1], [0, 0, 0, 1]]);
-    expect_error(&doc.to_string(), &["frame \"scene_1/0000\"", "gt[0]", "not a rotation", "without scale"]);
+    doc["frames"][0]["gt"][0]["pose"] =
+        json!([[2.0, 0, 0, 0], [0, 2.0, 0, 0], [0, 0, 2.0, 1], [0, 0, 0, 1]]);
+    expect_error(
+        &doc.to_string(),
+        &[
+            "frame \"scene_1/0000\"",
+            "gt[0]",
+            "not a rotation",
+            "without scale",
+        ],
+    );
 
     // A reflection has det −1.
     let mut doc = sample();
-    doc["frames"][0]["pred"][0]["pose"] = json!([[-1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]]);
-    expect_error(&doc.to_string(), &["frame \"scene_1/0000\"", "pred[0]", "det = -1"]);
+    doc["frames"][0]["pred"][0]["pose"] =
+        json!([[-1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]]);
+    expect_error(
+        &doc.to_string(),
+        &["frame \"scene_1/0000\"", "pred[0]", "det = -1"],
+    );
 
     let mut doc = sample();
-    doc["frames"][0]["pred"][0]["pose"] = json!([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 1, 1]]);
+    doc["frames"][0]["pred"][0]["pose"] =
+        json!([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 1, 1]]);
     expect_error(&doc.to_string(), &["pred[0]", "last row"]);
 
     let mut doc = sample();
     doc["frames"][0]["pred"][0]["pose"] = json!([[1.0, 0, 0], [0, 1, 0], [0, 0, 1]]);
-    expect_error(&doc.to_string(), &["frame \"scene_1/0000\"", "pred[0]", "4 rows of 4"]);
+    expect_error(
+        &doc.to_string(),
+        &["frame \"scene_1/0000\"", "pred[0]", "4 rows of 4"],
+    );
 
     let mut doc = sample();
     doc["frames"][1]["gt"][0]["size"] = json!([0.1, 0.0, 0.1]);
     expect_error(&doc.to_string(), &["frame 17", "gt[0]", "positive"]);
 
     let mut doc = sample();
-    doc["frames"][1]["pred"][1].as_object_mut().unwrap().remove("score");
+    doc["frames"][1]["pred"][1]
+        .as_object_mut()
+        .unwrap()
+        .remove("score");
     expect_error(&doc.to_string(), &["frame 17", "score"]);
 
     // A misspelt key is not silently defaulted.
     let mut doc = sample();
     doc["frames"][0]["gt"][0]["handle_visibility"] = json!(0);
-    expect_error(&doc.to_string(), &["frame \"scene_1/0000\"", "handle_visibility"]);
+    expect_error(
+        &doc.to_string(),
+        &["frame \"scene_1/0000\"", "handle_visibility"],
+    );
 
     let mut doc = sample();
     doc["frames"][2]["id"] = json!([1]);
-    expect_error(&doc.to_string(), &["frame #2", "id must be a string or a number"]);
+    expect_error(
+        &doc.to_string(),
+        &["frame #2", "id must be a string or a number"],
+    );
 }
 
 #[test]
 fn missing_file_and_missing_source_are_errors() {
-    let out = Command::new(env!("CARGO_BIN_EXE_georef")).args(["eval", "--json", "/nonexistent/results.json"]).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_georef"))
+        .args(["eval", "--json", "/nonexistent/results.json"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(stderr(&out).contains("/nonexistent/results.json"));
-    let out = Command::new(env!("CARGO_BIN_EXE_georef")).arg("eval").output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_georef"))
+        .arg("eval")
+        .output()
+        .unwrap();
     assert!(!out.status.success());
 }

@@ -12,19 +12,35 @@ fn about_y(deg: f64) -> Matrix3<f64> {
 }
 
 fn pose(rotation: Matrix3<f64>, t: [f64; 3], size: [f64; 3]) -> PoseEstimate {
-    PoseEstimate { rotation, translation: Vector3::from(t), size: Vector3::from(size) }
+    PoseEstimate {
+        rotation,
+        translation: Vector3::from(t),
+        size: Vector3::from(size),
+    }
 }
 
 fn gt(category: Category, pose: PoseEstimate) -> GroundTruth {
-    GroundTruth { category, pose, handle_visible: true }
+    GroundTruth {
+        category,
+        pose,
+        handle_visible: true,
+    }
 }
 
 fn pred(category: Category, pose: PoseEstimate, score: f64) -> Prediction {
-    Prediction { category, pose, score }
+    Prediction {
+        category,
+        pose,
+        score,
+    }
 }
 
 fn frame(id: &str, gt: Vec<GroundTruth>, pred: Vec<Prediction>) -> FrameEval {
-    FrameEval { id: id.into(), gt, pred }
+    FrameEval {
+        id: id.into(),
+        gt,
+        pred,
+    }
 }
 
 /// A 10 cm cube one metre in front of the camera.
@@ -34,7 +50,11 @@ fn cube() -> PoseEstimate {
 
 fn assert_set(got: &MetricSet, want: [f64; 12], what: &str) {
     for (k, (g, w)) in got.values().iter().zip(want).enumerate() {
-        assert!((g - w).abs() < 1e-6, "{what}: metric {} is {g}, expected {w}", georef::eval::METRIC_NAMES[k]);
+        assert!(
+            (g - w).abs() < 1e-6,
+            "{what}: metric {} is {g}, expected {w}",
+            georef::eval::METRIC_NAMES[k]
+        );
     }
 }
 
@@ -76,9 +96,19 @@ fn iou_of_known_boxes() {
 
 #[test]
 fn one_perfect_prediction_scores_100_in_its_class_only() {
-    let m = evaluate(&[frame("f", vec![gt(Category::Camera, cube())], vec![pred(Category::Camera, cube(), 0.9)])]);
+    let m = evaluate(&[frame(
+        "f",
+        vec![gt(Category::Camera, cube())],
+        vec![pred(Category::Camera, cube(), 0.9)],
+    )]);
     assert_set(class(&m, Category::Camera), [100.0; 12], "camera");
-    for c in [Category::Bottle, Category::Bowl, Category::Can, Category::Laptop, Category::Mug] {
+    for c in [
+        Category::Bottle,
+        Category::Bowl,
+        Category::Can,
+        Category::Laptop,
+        Category::Mug,
+    ] {
         assert_set(class(&m, c), [0.0; 12], c.name());
     }
     // The mean is over all six categories.
@@ -95,15 +125,25 @@ fn bottle_turned_about_y_is_a_perfect_match_but_a_camera_is_not() {
     let (s, c) = 1f64.to_radians().sin_cos();
     assert!((box_iou(&p, &g, true) - 1.0 / (c + s).powi(2)).abs() < EPS);
     for category in [Category::Bottle, Category::Bowl, Category::Can] {
-        let m = evaluate(&[frame("f", vec![gt(category, g)], vec![pred(category, p, 1.0)])]);
+        let m = evaluate(&[frame(
+            "f",
+            vec![gt(category, g)],
+            vec![pred(category, p, 1.0)],
+        )]);
         assert_set(class(&m, category), [100.0; 12], category.name());
     }
     // As a camera: IoU = 1/(cos 37° + sin 37°)² = 1/(1 + sin 74°) = 0.5099 (25 and 50 only); the geodesic
     // error is 37°, so only the rotation-free 2cm and 5cm metrics hold.
     let (s, c) = 37f64.to_radians().sin_cos();
     assert!((box_iou(&p, &g, false) - 1.0 / (c + s).powi(2)).abs() < EPS);
-    let m = evaluate(&[frame("f", vec![gt(Category::Camera, g)], vec![pred(Category::Camera, p, 1.0)])]);
-    let want = [100.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 100.0];
+    let m = evaluate(&[frame(
+        "f",
+        vec![gt(Category::Camera, g)],
+        vec![pred(Category::Camera, p, 1.0)],
+    )]);
+    let want = [
+        100.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 100.0,
+    ];
     assert_set(class(&m, Category::Camera), want, "camera");
 }
 
@@ -113,21 +153,38 @@ fn mug_is_symmetric_only_when_its_handle_is_not_visible() {
     // overlap 6·10·6 = 360 cm³ of a union 720 + 720 − 360: IoU 1/3.
     let g = pose(Matrix3::identity(), [0.0, 0.0, 1.0], [0.12, 0.1, 0.06]);
     let p = pose(about_y(90.0), [0.0, 0.0, 1.0], [0.12, 0.1, 0.06]);
-    let visible = GroundTruth { category: Category::Mug, pose: g, handle_visible: true };
+    let visible = GroundTruth {
+        category: Category::Mug,
+        pose: g,
+        handle_visible: true,
+    };
     let m = evaluate(&[frame("f", vec![visible], vec![pred(Category::Mug, p, 1.0)])]);
     // Handle visible: IoU 1/3 passes 25 only; 90° geodesic fails every rotation bound.
-    let want = [100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 100.0];
+    let want = [
+        100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 100.0,
+    ];
     assert_set(class(&m, Category::Mug), want, "mug, handle visible");
 
     // Handle hidden: the 90° step gives IoU 1 and the y axes agree.
-    let hidden = GroundTruth { handle_visible: false, ..visible };
+    let hidden = GroundTruth {
+        handle_visible: false,
+        ..visible
+    };
     let m = evaluate(&[frame("f", vec![hidden], vec![pred(Category::Mug, p, 1.0)])]);
     assert_set(class(&m, Category::Mug), [100.0; 12], "mug, handle hidden");
 
     // handle_visible means nothing for other categories: a camera stays asymmetric.
-    let cam = GroundTruth { category: Category::Camera, pose: g, handle_visible: false };
+    let cam = GroundTruth {
+        category: Category::Camera,
+        pose: g,
+        handle_visible: false,
+    };
     let m = evaluate(&[frame("f", vec![cam], vec![pred(Category::Camera, p, 1.0)])]);
-    assert_set(class(&m, Category::Camera), want, "camera with handle_visible false");
+    assert_set(
+        class(&m, Category::Camera),
+        want,
+        "camera with handle_visible false",
+    );
 }
 
 #[test]
@@ -142,9 +199,14 @@ fn duplicate_prediction_is_a_false_positive_and_pose_sees_only_iou_matches() {
     let m = evaluate(&[frame(
         "f",
         vec![gt(Category::Camera, cube())],
-        vec![pred(Category::Camera, a, 0.9), pred(Category::Camera, cube(), 0.8)],
+        vec![
+            pred(Category::Camera, a, 0.9),
+            pred(Category::Camera, cube(), 0.8),
+        ],
     )]);
-    let want = [100.0, 100.0, 50.0, 0.0, 100.0, 0.0, 100.0, 100.0, 100.0, 100.0, 0.0, 100.0];
+    let want = [
+        100.0, 100.0, 50.0, 0.0, 100.0, 0.0, 100.0, 100.0, 100.0, 100.0, 0.0, 100.0,
+    ];
     assert_set(class(&m, Category::Camera), want, "camera");
     assert_eq!(m.counts[&Category::Camera].predictions, 2);
 }
@@ -155,7 +217,11 @@ fn frames_without_predictions_or_without_ground_truth() {
     // (0.5) with no gt; f4: empty. IoU: TP(0.9), FP(0.5) over 2 gts: precision 1, 1/2,
     // recall 1/2, 1/2: AP = 1/2 · 1 = 50. Pose: only f1's pair is IoU-matched: 100.
     let frames = [
-        frame("f1", vec![gt(Category::Laptop, cube())], vec![pred(Category::Laptop, cube(), 0.9)]),
+        frame(
+            "f1",
+            vec![gt(Category::Laptop, cube())],
+            vec![pred(Category::Laptop, cube(), 0.9)],
+        ),
         frame("f2", vec![gt(Category::Laptop, cube())], vec![]),
         frame("f3", vec![], vec![pred(Category::Laptop, cube(), 0.5)]),
         frame("f4", vec![], vec![]),
@@ -173,11 +239,18 @@ fn classes_absent_from_a_frame_or_from_the_whole_set() {
     // where there is no bowl at all. Categories never annotated score 0 and count in the
     // mean (the release averages all six): mean = 200 / 6.
     let frames = [
-        frame("a", vec![gt(Category::Camera, cube())], vec![pred(Category::Camera, cube(), 0.7)]),
+        frame(
+            "a",
+            vec![gt(Category::Camera, cube())],
+            vec![pred(Category::Camera, cube(), 0.7)],
+        ),
         frame(
             "b",
             vec![gt(Category::Mug, cube())],
-            vec![pred(Category::Mug, cube(), 0.6), pred(Category::Bowl, cube(), 0.9)],
+            vec![
+                pred(Category::Mug, cube(), 0.6),
+                pred(Category::Bowl, cube(), 0.9),
+            ],
         ),
     ];
     let m = evaluate(&frames);
@@ -186,7 +259,10 @@ fn classes_absent_from_a_frame_or_from_the_whole_set() {
     assert_set(class(&m, Category::Bowl), [0.0; 12], "bowl");
     assert_set(&m.mean, [200.0 / 6.0; 12], "mean");
     let table = m.table();
-    assert!(table.contains("no ground truth for bottle, bowl, can, laptop"), "{table}");
+    assert!(
+        table.contains("no ground truth for bottle, bowl, can, laptop"),
+        "{table}"
+    );
 }
 
 #[test]
@@ -196,9 +272,21 @@ fn ranking_across_frames() {
     // prediction and its gt are not IoU-matched, so both are left out: 2 of 2, AP 100.
     let far = pose(Matrix3::identity(), [1.0, 0.0, 1.0], [0.1, 0.1, 0.1]);
     let frames = [
-        frame("1", vec![gt(Category::Can, cube())], vec![pred(Category::Can, cube(), 0.9)]),
-        frame("2", vec![gt(Category::Can, cube())], vec![pred(Category::Can, far, 0.8)]),
-        frame("3", vec![gt(Category::Can, cube())], vec![pred(Category::Can, cube(), 0.7)]),
+        frame(
+            "1",
+            vec![gt(Category::Can, cube())],
+            vec![pred(Category::Can, cube(), 0.9)],
+        ),
+        frame(
+            "2",
+            vec![gt(Category::Can, cube())],
+            vec![pred(Category::Can, far, 0.8)],
+        ),
+        frame(
+            "3",
+            vec![gt(Category::Can, cube())],
+            vec![pred(Category::Can, cube(), 0.7)],
+        ),
     ];
     let m = evaluate(&frames);
     let mut want = [100.0; 12];
@@ -213,20 +301,36 @@ fn pose_bounds_as_in_the_release() {
     // translation by 100 cm: they fail, as does every cm bound.
     let g = pose(Matrix3::identity(), [0.0, 0.0, 5.0], [3.0, 3.0, 3.0]);
     let p = pose(Matrix3::identity(), [1.2, 0.0, 5.0], [3.0, 3.0, 3.0]);
-    let m = evaluate(&[frame("f", vec![gt(Category::Laptop, g)], vec![pred(Category::Laptop, p, 1.0)])]);
+    let m = evaluate(&[frame(
+        "f",
+        vec![gt(Category::Laptop, g)],
+        vec![pred(Category::Laptop, p, 1.0)],
+    )]);
     let want = [100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     assert_set(class(&m, Category::Laptop), want, "laptop 120 cm off");
     // 0.9 m off: IoU 2.1/3.9 = 0.54; 90 cm is within 100 cm, so 5° and 10° hold.
     let p = pose(Matrix3::identity(), [0.9, 0.0, 5.0], [3.0, 3.0, 3.0]);
-    let m = evaluate(&[frame("f", vec![gt(Category::Laptop, g)], vec![pred(Category::Laptop, p, 1.0)])]);
-    let want = [100.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 100.0, 0.0, 0.0];
+    let m = evaluate(&[frame(
+        "f",
+        vec![gt(Category::Laptop, g)],
+        vec![pred(Category::Laptop, p, 1.0)],
+    )]);
+    let want = [
+        100.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 100.0, 0.0, 0.0,
+    ];
     assert_set(class(&m, Category::Laptop), want, "laptop 90 cm off");
     // Rotation 7.5° about x, 1.5 cm off: passes 10° with any cm bound ≥ 2 and the cm
     // metrics, fails every 5° bound.
     let tilt = *Rotation3::from_axis_angle(&Vector3::x_axis(), 7.5f64.to_radians()).matrix();
     let p = pose(tilt, [0.015, 0.0, 1.0], [0.1, 0.1, 0.1]);
-    let m = evaluate(&[frame("f", vec![gt(Category::Laptop, cube())], vec![pred(Category::Laptop, p, 1.0)])]);
-    let want = [100.0, 100.0, 0.0, 0.0, 0.0, 100.0, 100.0, 100.0, 0.0, 100.0, 100.0, 100.0];
+    let m = evaluate(&[frame(
+        "f",
+        vec![gt(Category::Laptop, cube())],
+        vec![pred(Category::Laptop, p, 1.0)],
+    )]);
+    let want = [
+        100.0, 100.0, 0.0, 0.0, 0.0, 100.0, 100.0, 100.0, 0.0, 100.0, 100.0, 100.0,
+    ];
     let iou = box_iou(&p, &cube(), false);
     assert!(iou > 0.5 && iou < 0.75, "tilted IoU {iou}");
     assert_set(class(&m, Category::Laptop), want, "laptop tilted");
@@ -239,11 +343,18 @@ fn negative_scores_are_ignored() {
     // false positive is dropped too, leaving the true positive alone: with both frames,
     // IoU: TP over 2 gts, AP 50; pose: only the second frame's pair is IoU-matched, 100.
     let frames = [
-        frame("1", vec![gt(Category::Bowl, cube())], vec![pred(Category::Bowl, cube(), -1.0)]),
+        frame(
+            "1",
+            vec![gt(Category::Bowl, cube())],
+            vec![pred(Category::Bowl, cube(), -1.0)],
+        ),
         frame(
             "2",
             vec![gt(Category::Bowl, cube())],
-            vec![pred(Category::Bowl, cube(), 0.4), pred(Category::Bowl, cube(), -1.0)],
+            vec![
+                pred(Category::Bowl, cube(), 0.4),
+                pred(Category::Bowl, cube(), -1.0),
+            ],
         ),
     ];
     let m = evaluate(&frames[..1]);
@@ -254,7 +365,9 @@ fn negative_scores_are_ignored() {
     want[..3].copy_from_slice(&[50.0; 3]);
     assert_set(class(&m, Category::Bowl), want, "bowl");
     assert_eq!(m.ignored_predictions, 2);
-    assert!(m.table().contains("predictions ignored for a negative score: 2"));
+    assert!(m
+        .table()
+        .contains("predictions ignored for a negative score: 2"));
 }
 
 #[test]
@@ -273,28 +386,47 @@ fn greedy_matching_in_score_order() {
     let frames = [frame(
         "f",
         vec![gt(Category::Can, at(0.0)), gt(Category::Can, at(0.06))],
-        vec![pred(Category::Can, at(0.045), 0.9), pred(Category::Can, at(0.07), 0.8)],
+        vec![
+            pred(Category::Can, at(0.045), 0.9),
+            pred(Category::Can, at(0.07), 0.8),
+        ],
     )];
     assert!((box_iou(&at(0.045), &at(0.06), false) - 0.085 / 0.115).abs() < EPS);
     assert!((box_iou(&at(0.07), &at(0.0), false) - 3.0 / 17.0).abs() < EPS);
     let m = evaluate(&frames);
-    let want = [50.0, 50.0, 25.0, 50.0, 50.0, 50.0, 50.0, 100.0, 100.0, 100.0, 50.0, 50.0];
+    let want = [
+        50.0, 50.0, 25.0, 50.0, 50.0, 50.0, 50.0, 100.0, 100.0, 100.0, 50.0, 50.0,
+    ];
     assert_set(class(&m, Category::Can), want, "can");
 }
 
 #[test]
 fn json_output_has_the_issue_shape() {
-    let m = evaluate(&[frame("f", vec![gt(Category::Camera, cube())], vec![pred(Category::Camera, cube(), 0.9)])]);
+    let m = evaluate(&[frame(
+        "f",
+        vec![gt(Category::Camera, cube())],
+        vec![pred(Category::Camera, cube(), 0.9)],
+    )]);
     let v: serde_json::Value = serde_json::to_value(&m).unwrap();
     let obj = v.as_object().unwrap();
     assert_eq!(obj.keys().collect::<Vec<_>>(), ["mean", "per_class"]);
-    let keys: Vec<&str> = v["mean"].as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    let keys: Vec<&str> = v["mean"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(|k| k.as_str())
+        .collect();
     let mut want = georef::eval::METRIC_NAMES.to_vec();
     want.sort();
     let mut got = keys.clone();
     got.sort();
     assert_eq!(got, want);
-    let classes: Vec<&str> = v["per_class"].as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    let classes: Vec<&str> = v["per_class"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(|k| k.as_str())
+        .collect();
     let mut all: Vec<&str> = Category::ALL.iter().map(|c| c.name()).collect();
     all.sort();
     let mut classes_sorted = classes.clone();

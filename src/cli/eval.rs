@@ -40,7 +40,8 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let frames = match (&args.json, &args.bag) {
         (Some(path), _) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
             eval::frames_from_json(&text).with_context(|| format!("in {}", path.display()))?
         }
         (None, Some(bag)) => frames_from_bag(bag, &args.predictions, &args.ground_truth)?,
@@ -55,7 +56,10 @@ fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {
         Format::Table => print!("{}", metrics.table()),
         Format::Json => {
             if metrics.ignored_predictions > 0 {
-                tracing::warn!("predictions ignored for a negative score: {}", metrics.ignored_predictions);
+                tracing::warn!(
+                    "predictions ignored for a negative score: {}",
+                    metrics.ignored_predictions
+                );
             }
             println!("{}", serde_json::to_string_pretty(metrics)?);
         }
@@ -63,6 +67,13 @@ fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn frames_from_bag(bag: &std::path::Path, _predictions: &str, _ground_truth: &str) -> anyhow::Result<Vec<FrameEval>> {
-    anyhow::bail!("{}: scoring bags needs the bag reader, which is not merged yet; use --json", bag.display())
+fn frames_from_bag(
+    bag: &std::path::Path,
+    _predictions: &str,
+    _ground_truth: &str,
+) -> anyhow::Result<Vec<FrameEval>> {
+    anyhow::bail!(
+        "{}: scoring bags needs the bag reader, which is not merged yet; use --json",
+        bag.display()
+    )
 }

@@ -85,6 +85,21 @@ mod tests {
     }
 
     #[test]
+    fn precision_envelope_lifts_earlier_steps() {
+        // TP FP FP TP TP, 3 gts: precision 1, 1/2, 1/3, 1/2, 3/5; envelope 1, 3/5, 3/5,
+        // 3/5, 3/5; recall steps at 1, 4, 5, each 1/3 wide: AP = (1 + 3/5 + 3/5)/3 = 11/15
+        // (without the envelope it would be (1 + 1/2 + 3/5)/3 = 7/10).
+        let ranked = [
+            r(0.9, true),
+            r(0.8, false),
+            r(0.7, false),
+            r(0.6, true),
+            r(0.5, true),
+        ];
+        assert!((average_precision(&ranked, 3) - 11.0 / 15.0).abs() < 1e-12);
+    }
+
+    #[test]
     fn empty_cases_are_zero() {
         assert_eq!(average_precision(&[], 4), 0.0);
         assert_eq!(average_precision(&[r(0.9, false)], 0), 0.0);

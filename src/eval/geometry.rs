@@ -17,7 +17,11 @@ pub const SYMMETRY_STEPS: usize = 20;
 /// A box centred on `t` with half-extents `h` along the columns of `r` reaches, along
 /// camera axis k, `Σ_j |r_kj| h_j` from its centre: the same extremes as the eight
 /// corners, without building them.
-fn camera_aabb(r: &Matrix3<f64>, t: &Vector3<f64>, size: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+fn camera_aabb(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    size: &Vector3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
     let half = r.abs() * (size.abs() * 0.5);
     (t - half, t + half)
 }
@@ -28,7 +32,11 @@ fn aabb_iou(a: &(Vector3<f64>, Vector3<f64>), b: &(Vector3<f64>, Vector3<f64>)) 
     let hi = a.1.inf(&b.1);
     let overlap = hi - lo;
     // The release treats boxes that merely touch (zero overlap) like disjoint ones.
-    let intersection = if overlap.min() < 0.0 { 0.0 } else { overlap.product() };
+    let intersection = if overlap.min() < 0.0 {
+        0.0
+    } else {
+        overlap.product()
+    };
     let union = (a.1 - a.0).product() + (b.1 - b.0).product() - intersection;
     let iou = intersection / union;
     // Degenerate (zero-volume or non-finite) boxes overlap nothing.
@@ -107,7 +115,11 @@ mod tests {
     use nalgebra::Rotation3;
 
     fn pose(rotation: Matrix3<f64>, t: [f64; 3], s: [f64; 3]) -> PoseEstimate {
-        PoseEstimate { rotation, translation: Vector3::from(t), size: Vector3::from(s) }
+        PoseEstimate {
+            rotation,
+            translation: Vector3::from(t),
+            size: Vector3::from(s),
+        }
     }
 
     fn about_y(deg: f64) -> Matrix3<f64> {
@@ -122,7 +134,10 @@ mod tests {
         let corners = p.box_corners();
         for k in 0..3 {
             let min = corners.iter().map(|c| c[k]).fold(f64::INFINITY, f64::min);
-            let max = corners.iter().map(|c| c[k]).fold(f64::NEG_INFINITY, f64::max);
+            let max = corners
+                .iter()
+                .map(|c| c[k])
+                .fold(f64::NEG_INFINITY, f64::max);
             assert!((lo[k] - min).abs() < 1e-12 && (hi[k] - max).abs() < 1e-12);
         }
     }

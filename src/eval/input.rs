@@ -40,6 +40,9 @@ pub enum PoseError {
         /// The determinant.
         det: f64,
     },
+    /// A ROS orientation quaternion is far from unit length (or non-finite).
+    #[error("orientation quaternion (x, y, z, w) = {0:?} is not of unit length")]
+    NotUnitQuaternion([f64; 4]),
     /// A size component is non-finite or negative (zero for ground truth).
     #[error("size must be {expected} finite numbers in metres, got {got:?}")]
     BadSize {
@@ -74,18 +77,26 @@ pub fn check_rotation(r: &Matrix3<f64>) -> Result<(), PoseError> {
     let orthonormality = (r.transpose() * r - Matrix3::identity()).abs().max();
     let det = r.determinant();
     if orthonormality > ROTATION_TOLERANCE || (det - 1.0).abs() > ROTATION_TOLERANCE {
-        return Err(PoseError::NotRotation { orthonormality, det });
+        return Err(PoseError::NotRotation {
+            orthonormality,
+            det,
+        });
     }
     Ok(())
 }
 
 /// Checks a size: finite, and positive (`strict`) or non-negative.
 pub fn check_size(size: &Vector3<f64>, strict: bool) -> Result<(), PoseError> {
-    let ok = size.iter().all(|&v| v.is_finite() && if strict { v > 0.0 } else { v >= 0.0 });
+    let ok = size
+        .iter()
+        .all(|&v| v.is_finite() && if strict { v > 0.0 } else { v >= 0.0 });
     if ok {
         Ok(())
     } else {
-        Err(PoseError::BadSize { expected: if strict { "positive" } else { "non-negative" }, got: [size.x, size.y, size.z] })
+        Err(PoseError::BadSize {
+            expected: if strict { "positive" } else { "non-negative" },
+            got: [size.x, size.y, size.z],
+        })
     }
 }
 
@@ -101,7 +112,42 @@ pub fn pose_from_matrix4(m: &[[f64; 4]; 4], size: Vector3<f64>) -> Result<PoseEs
     let rotation = Matrix3::from_fn(|i, j| m[i][j]);
     check_rotation(&rotation)?;
     check_size(&size, false)?;
-    Ok(PoseEstimate { rotation, translation: Vector3::new(m[0][3], m[1][3], m[2][3]), size })
+    Ok(PoseEstimate {
+        rotation,
+        translation: Vector3::new(m[0][3], m[1][3], m[2][3]),
+        size,
+    })
+}
+
+/// How far a ROS orientation quaternion's norm may be from 1 before it is rejected
+/// rather than normalized.
+pub const QUATERNION_TOLERANCE: f64 = 1e-3;
+
+/// A pose estimate from a ROS pose (position in metres, orientation quaternion in ROS
+/// order x, y, z, w) and a size; the quaternion is normalized after its length is
+/// checked, and the size is checked for finiteness only.
+pub fn pose_from_quaternion(
+    position: [f64; 3],
+    xyzw: [f64; 4],
+    size: Vector3<f64>,
+) -> Result<PoseEstimate, PoseError> {
+    if position.iter().chain(&xyzw).any(|v| !v.is_finite()) {
+        return Err(PoseError::NonFinite);
+    }
+    let [x, y, z, w] = xyzw;
+    let q = nalgebra::Quaternion::new(w, x, y, z);
+    if (q.norm() - 1.0).abs() > QUATERNION_TOLERANCE {
+        return Err(PoseError::NotUnitQuaternion(xyzw));
+    }
+    check_size(&size, false)?;
+    let rotation = *nalgebra::UnitQuaternion::from_quaternion(q)
+        .to_rotation_matrix()
+        .matrix();
+    Ok(PoseEstimate {
+        rotation,
+        translation: Vector3::from(position),
+        size,
+    })
 }
 
 #[derive(Deserialize)]
@@ -152,11 +198,18 @@ fn frame_name(value: &serde_json::Value, index: usize) -> String {
 }
 
 /// Validates one object's class, pose and size.
-fn object(class: &str, pose: &[Vec<f64>], size: &[f64], strict_size: bool) -> Result<(Category, PoseEstimate), String> {
+fn object(
+    class: &str,
+    pose: &[Vec<f64>],
+    size: &[f64],
+    strict_size: bool,
+) -> Result<(Category, PoseEstimate), String> {
     let category: Category = class.parse().map_err(|e| format!("{e}"))?;
     if pose.len() != 4 || pose.iter().any(|row| row.len() != 4) {
         let shape: Vec<usize> = pose.iter().map(Vec::len).collect();
-        return Err(format!("pose must be 4 rows of 4 numbers (row-major 4x4), got rows of lengths {shape:?}"));
+        return Err(format!(
+            "pose must be 4 rows of 4 numbers (row-major 4x4), got rows of lengths {shape:?}"
+        ));
     }
     let pose: [[f64; 4]; 4] = std::array::from_fn(|i| std::array::from_fn(|j| pose[i][j]));
     let &[sx, sy, sz] = size else {
@@ -174,12 +227,19 @@ pub fn frames_from_json(text: &str) -> Result<Vec<FrameEval>, InputError> {
     let mut frames = Vec::with_capacity(file.frames.len());
     for (index, mut value) in file.frames.into_iter().enumerate() {
         let name = frame_name(&value, index);
-        let fail = |reason: String| InputError::Frame { frame: name.clone(), reason };
+        let fail = |reason: String| InputError::Frame {
+            frame: name.clone(),
+            reason,
+        };
         let id = match value.as_object_mut().and_then(|o| o.remove("id")) {
             Some(serde_json::Value::String(s)) => s,
             Some(serde_json::Value::Number(n)) => n.to_string(),
             None => index.to_string(),
-            Some(other) => return Err(fail(format!("id must be a string or a number, got {other}"))),
+            Some(other) => {
+                return Err(fail(format!(
+                    "id must be a string or a number, got {other}"
+                )))
+            }
         };
         let frame: FrameJson = serde_json::from_value(value).map_err(|e| fail(e.to_string()))?;
         let gt = frame
@@ -190,7 +250,11 @@ pub fn frames_from_json(text: &str) -> Result<Vec<FrameEval>, InputError> {
                 let at = |r: String| fail(format!("gt[{i}]: {r}"));
                 let g: GtJson = serde_json::from_value(value).map_err(|e| at(e.to_string()))?;
                 let (category, pose) = object(&g.class, &g.pose, &g.size, true).map_err(at)?;
-                Ok(GroundTruth { category, pose, handle_visible: g.handle_visible })
+                Ok(GroundTruth {
+                    category,
+                    pose,
+                    handle_visible: g.handle_visible,
+                })
             })
             .collect::<Result<Vec<_>, InputError>>()?;
         let pred = frame
@@ -201,10 +265,62 @@ pub fn frames_from_json(text: &str) -> Result<Vec<FrameEval>, InputError> {
                 let at = |r: String| fail(format!("pred[{i}]: {r}"));
                 let p: PredJson = serde_json::from_value(value).map_err(|e| at(e.to_string()))?;
                 let (category, pose) = object(&p.class, &p.pose, &p.size, false).map_err(at)?;
-                Ok(Prediction { category, pose, score: p.score })
+                Ok(Prediction {
+                    category,
+                    pose,
+                    score: p.score,
+                })
             })
             .collect::<Result<Vec<_>, InputError>>()?;
         frames.push(FrameEval { id, gt, pred });
     }
     Ok(frames)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quaternion_poses() {
+        // 90° about y: (x, y, z, w) = (0, sin 45°, 0, cos 45°) maps the object x axis to
+        // camera −z.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let p = pose_from_quaternion(
+            [0.1, 0.2, 0.9],
+            [0.0, h, 0.0, h],
+            Vector3::new(0.1, 0.2, 0.3),
+        )
+        .unwrap();
+        assert!((p.rotation.column(0) - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        assert_eq!(p.translation, Vector3::new(0.1, 0.2, 0.9));
+        assert!(matches!(
+            pose_from_quaternion([0.0; 3], [0.0, 0.0, 0.0, 2.0], Vector3::new(0.1, 0.1, 0.1)),
+            Err(PoseError::NotUnitQuaternion(_))
+        ));
+        assert_eq!(
+            pose_from_quaternion(
+                [f64::NAN, 0.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+                Vector3::new(0.1, 0.1, 0.1)
+            ),
+            Err(PoseError::NonFinite)
+        );
+        assert!(matches!(
+            pose_from_quaternion([0.0; 3], [0.0, 0.0, 0.0, 1.0], Vector3::new(-0.1, 0.1, 0.1)),
+            Err(PoseError::BadSize { .. })
+        ));
+    }
+
+    #[test]
+    fn rotations_within_tolerance_pass() {
+        let r = *nalgebra::Rotation3::from_euler_angles(0.2, 0.3, 0.4).matrix();
+        // Six printed decimals.
+        let rounded = r.map(|v: f64| (v * 1e6).round() / 1e6);
+        assert!(check_rotation(&rounded).is_ok());
+        assert!(matches!(
+            check_rotation(&(r * 1.01)),
+            Err(PoseError::NotRotation { .. })
+        ));
+    }
 }

@@ -9,13 +9,25 @@ use crate::geometry::Category;
 
 /// The metric names in [`MetricSet::values`] order, as the JSON output spells them.
 pub const METRIC_NAMES: [&str; 12] = [
-    "iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm", "5deg", "10deg", "2cm",
+    "iou25",
+    "iou50",
+    "iou75",
+    "5deg2cm",
+    "5deg5cm",
+    "10deg2cm",
+    "10deg5cm",
+    "10deg10cm",
+    "5deg",
+    "10deg",
+    "2cm",
     "5cm",
 ];
 
 /// Column headings of the text tables, in [`MetricSet::values`] order.
-const HEADINGS: [&str; 12] =
-    ["IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm", "5°", "10°", "2cm", "5cm"];
+const HEADINGS: [&str; 12] = [
+    "IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm", "5°", "10°", "2cm",
+    "5cm",
+];
 
 /// The twelve average precisions of the NOCS benchmark, in percent.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
@@ -134,7 +146,12 @@ impl Metrics {
             }
         }
         let mean = MetricSet::from_values(sum.map(|s| s / Category::ALL.len() as f64));
-        Metrics { mean, per_class, counts, ignored_predictions }
+        Metrics {
+            mean,
+            per_class,
+            counts,
+            ignored_predictions,
+        }
     }
 
     /// A plain-text table: one row per category, then the mean, then notes on
@@ -153,10 +170,18 @@ impl Metrics {
             .map(|c| c.name())
             .collect();
         if !absent.is_empty() {
-            let _ = writeln!(out, "no ground truth for {}: counted as 0 in the mean", absent.join(", "));
+            let _ = writeln!(
+                out,
+                "no ground truth for {}: counted as 0 in the mean",
+                absent.join(", ")
+            );
         }
         if self.ignored_predictions > 0 {
-            let _ = writeln!(out, "predictions ignored for a negative score: {}", self.ignored_predictions);
+            let _ = writeln!(
+                out,
+                "predictions ignored for a negative score: {}",
+                self.ignored_predictions
+            );
         }
         out
     }
@@ -189,7 +214,12 @@ fn row(label: &str, width: usize, set: &MetricSet, counts: Option<ClassCounts>) 
 /// A compact table of several results, one row of means each (e.g. the initial poses
 /// and every refinement iteration).
 pub fn table_rows(rows: &[(&str, &Metrics)]) -> String {
-    let width = rows.iter().map(|(l, _)| l.chars().count()).max().unwrap_or(0).max(7);
+    let width = rows
+        .iter()
+        .map(|(l, _)| l.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max(7);
     let mut out = header("", width, false);
     for (label, m) in rows {
         out += &row(label, width, &m.mean, None);

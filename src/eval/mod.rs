@@ -37,7 +37,10 @@ use crate::geometry::{Category, PoseEstimate};
 
 pub use ap::{average_precision, Ranked};
 pub use geometry::{box_iou, rotation_error_deg, translation_error_cm, SYMMETRY_STEPS};
-pub use input::{frames_from_json, pose_from_matrix4, InputError, PoseError};
+pub use input::{
+    check_rotation, check_size, frames_from_json, pose_from_matrix4, pose_from_quaternion,
+    InputError, PoseError, QUATERNION_TOLERANCE, ROTATION_TOLERANCE,
+};
 pub use metrics::{table_rows, ClassCounts, MetricSet, Metrics, METRIC_NAMES};
 
 /// A ground-truth object of a frame.
@@ -123,7 +126,12 @@ impl Tally {
 
 /// Greedy IoU matching at one threshold; `order[i]` lists ground truths by descending
 /// IoU for prediction i. Returns each prediction's ground truth and which are taken.
-fn match_iou(iou: &[Vec<f32>], order: &[Vec<usize>], num_gt: usize, threshold: f64) -> (Vec<Option<usize>>, Vec<bool>) {
+fn match_iou(
+    iou: &[Vec<f32>],
+    order: &[Vec<usize>],
+    num_gt: usize,
+    threshold: f64,
+) -> (Vec<Option<usize>>, Vec<bool>) {
     let mut taken = vec![false; num_gt];
     let mut pred_match = vec![None; iou.len()];
     for (i, gts) in order.iter().enumerate() {
@@ -148,7 +156,10 @@ fn match_iou(iou: &[Vec<f32>], order: &[Vec<usize>], num_gt: usize, threshold: f
 
 /// Matches one category of one frame and ranks its predictions.
 fn tally_class(gts: &[&GroundTruth], preds: &[&Prediction]) -> Tally {
-    let mut tally = Tally { gt: gts.len(), ..Tally::default() };
+    let mut tally = Tally {
+        gt: gts.len(),
+        ..Tally::default()
+    };
     let scores: Vec<f64> = preds.iter().map(|p| p.score).collect();
     let mut by_score: Vec<usize> = (0..preds.len()).collect();
     by_score.sort_by(|&a, &b| ap::by_score_desc(&scores, a, b));
@@ -157,7 +168,11 @@ fn tally_class(gts: &[&GroundTruth], preds: &[&Prediction]) -> Tally {
     // The release stores IoUs as float32; keeping that rounding keeps its ties.
     let iou: Vec<Vec<f32>> = preds
         .iter()
-        .map(|p| gts.iter().map(|g| box_iou(&p.pose, &g.pose, y_symmetric(g)) as f32).collect())
+        .map(|p| {
+            gts.iter()
+                .map(|g| box_iou(&p.pose, &g.pose, y_symmetric(g)) as f32)
+                .collect()
+        })
         .collect();
     let order: Vec<Vec<usize>> = iou
         .iter()
@@ -174,13 +189,25 @@ fn tally_class(gts: &[&GroundTruth], preds: &[&Prediction]) -> Tally {
         tally.iou[k] = preds
             .iter()
             .zip(&pred_match)
-            .map(|(p, m)| Ranked { score: p.score, matched: m.is_some() })
+            .map(|(p, m)| Ranked {
+                score: p.score,
+                matched: m.is_some(),
+            })
             .collect();
     }
 
-    let kept_preds: Vec<&Prediction> =
-        preds.iter().zip(&gate_pred).filter(|(_, m)| m.is_some()).map(|(p, _)| *p).collect();
-    let kept_gts: Vec<&GroundTruth> = gts.iter().zip(&gate_gt).filter(|(_, &t)| t).map(|(g, _)| *g).collect();
+    let kept_preds: Vec<&Prediction> = preds
+        .iter()
+        .zip(&gate_pred)
+        .filter(|(_, m)| m.is_some())
+        .map(|(p, _)| *p)
+        .collect();
+    let kept_gts: Vec<&GroundTruth> = gts
+        .iter()
+        .zip(&gate_gt)
+        .filter(|(_, &t)| t)
+        .map(|(g, _)| *g)
+        .collect();
     tally.gt_pose = kept_gts.len();
     let errors: Vec<Vec<(f64, f64)>> = kept_preds
         .iter()
@@ -217,20 +244,31 @@ fn tally_class(gts: &[&GroundTruth], preds: &[&Prediction]) -> Tally {
                 if let Some(j) = hit {
                     taken[j] = true;
                 }
-                Ranked { score: p.score, matched: hit.is_some() }
+                Ranked {
+                    score: p.score,
+                    matched: hit.is_some(),
+                }
             })
             .collect();
     }
     tally
 }
 
+/// Whether a prediction takes part: a negative or NaN score excludes it.
+fn scored(p: &Prediction) -> bool {
+    p.score >= 0.0
+}
+
 /// One frame's tallies, per category in class-id order, plus its ignored predictions.
 fn tally_frame(frame: &FrameEval) -> ([Tally; 6], usize) {
-    let ignored = frame.pred.iter().filter(|p| !(p.score >= 0.0)).count();
+    let ignored = frame.pred.iter().filter(|p| !scored(p)).count();
     let tallies = Category::ALL.map(|c| {
         let gts: Vec<&GroundTruth> = frame.gt.iter().filter(|g| g.category == c).collect();
-        let preds: Vec<&Prediction> =
-            frame.pred.iter().filter(|p| p.category == c && p.score >= 0.0).collect();
+        let preds: Vec<&Prediction> = frame
+            .pred
+            .iter()
+            .filter(|p| p.category == c && scored(p))
+            .collect();
         tally_class(&gts, &preds)
     });
     (tallies, ignored)
@@ -254,14 +292,21 @@ pub fn evaluate(frames: &[FrameEval]) -> Metrics {
     let mut counts = std::collections::BTreeMap::new();
     for (c, t) in Category::ALL.into_iter().zip(&totals) {
         let mut values = [0.0; 12];
-        for k in 0..3 {
-            values[k] = 100.0 * average_precision(&t.iou[k], t.gt);
+        let (iou, pose) = values.split_at_mut(3);
+        for (v, ranked) in iou.iter_mut().zip(&t.iou) {
+            *v = 100.0 * average_precision(ranked, t.gt);
         }
-        for k in 0..9 {
-            values[3 + k] = 100.0 * average_precision(&t.pose[k], t.gt_pose);
+        for (v, ranked) in pose.iter_mut().zip(&t.pose) {
+            *v = 100.0 * average_precision(ranked, t.gt_pose);
         }
         per_class.insert(c, MetricSet::from_values(values));
-        counts.insert(c, ClassCounts { ground_truths: t.gt, predictions: t.iou[0].len() });
+        counts.insert(
+            c,
+            ClassCounts {
+                ground_truths: t.gt,
+                predictions: t.iou[0].len(),
+            },
+        );
     }
     Metrics::new(per_class, counts, ignored)
 }
