@@ -12,6 +12,22 @@ use crate::geometry::PoseEstimate;
 /// How many rotations about the y axis are tried for a y-symmetric object.
 pub const SYMMETRY_STEPS: usize = 20;
 
+/// The turns about y by `2π i / 20`, i = 0..19, computed once.
+static TURNS: std::sync::LazyLock<[Matrix3<f64>; SYMMETRY_STEPS]> =
+    std::sync::LazyLock::new(|| {
+        std::array::from_fn(|i| {
+            let theta = 2.0 * std::f64::consts::PI * i as f64 / SYMMETRY_STEPS as f64;
+            let (s, c) = theta.sin_cos();
+            #[rustfmt::skip]
+        let turn = Matrix3::new(
+            c, 0.0, s,
+            0.0, 1.0, 0.0,
+            -s, 0.0, c,
+        );
+            turn
+        })
+    });
+
 /// The axis-aligned box (min, max corners) in the camera frame around a posed box.
 ///
 /// A box centred on `t` with half-extents `h` along the columns of `r` reaches, along
@@ -60,15 +76,7 @@ pub fn box_iou(pred: &PoseEstimate, gt: &PoseEstimate, y_symmetric: bool) -> f64
         return aabb_iou(&pred_box, &gt_box);
     }
     let mut best = 0.0f64;
-    for i in 0..SYMMETRY_STEPS {
-        let theta = 2.0 * std::f64::consts::PI * i as f64 / SYMMETRY_STEPS as f64;
-        let (s, c) = theta.sin_cos();
-        #[rustfmt::skip]
-        let turn = Matrix3::new(
-            c, 0.0, s,
-            0.0, 1.0, 0.0,
-            -s, 0.0, c,
-        );
+    for turn in TURNS.iter() {
         let pred_box = camera_aabb(&(pred.rotation * turn), &pred.translation, &pred.size);
         best = best.max(aabb_iou(&pred_box, &gt_box));
     }
