@@ -161,12 +161,9 @@ fn fast_path_pth() {
     check("weights.pth", false);
 }
 
+/// The candle path on one file suffices: the files hold identical tensors
+/// (`model_weights`), and the paths agree with each other (`model_paths`).
 #[test]
 fn candle_path_safetensors() {
     check("weights.safetensors", true);
-}
-
-#[test]
-fn candle_path_pth() {
-    check("weights.pth", true);
 }

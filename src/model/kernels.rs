@@ -259,19 +259,33 @@ pub fn orl_global(g: Graph<'_>, f0: &[f32], c: usize) -> Vec<f32> {
 #[allow(clippy::too_many_arguments)]
 pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize) {
     let cg = d / groups;
-    let rows_of = |b: usize| (b * n..(b + 1) * n).chain((batch + b) * n..(batch + b + 1) * n);
     // Per-channel scale and shift for each detection.
     let mut affine = vec![(0f32, 0f32); batch * d];
     for b in 0..batch {
-        let mut sum = vec![0f64; d];
-        let mut sq = vec![0f64; d];
-        for r in rows_of(b) {
-            let row = &x[r * ld + col0..r * ld + col0 + d];
-            for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
-                *s += v as f64;
-                *q += (v as f64) * (v as f64);
-            }
-        }
+        let rows: Vec<usize> = (b * n..(b + 1) * n).chain((batch + b) * n..(batch + b + 1) * n).collect();
+        let x_ro: &[f32] = x;
+        let (sum, sq) = rows
+            .par_chunks(64)
+            .map(|chunk| {
+                let mut sum = vec![0f64; d];
+                let mut sq = vec![0f64; d];
+                for &r in chunk {
+                    let row = &x_ro[r * ld + col0..r * ld + col0 + d];
+                    for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
+                        *s += v as f64;
+                        *q += (v as f64) * (v as f64);
+                    }
+                }
+                (sum, sq)
+            })
+            .reduce(
+                || (vec![0f64; d], vec![0f64; d]),
+                |(mut s1, mut q1), (s2, q2)| {
+                    s1.iter_mut().zip(&s2).for_each(|(a, b)| *a += b);
+                    q1.iter_mut().zip(&q2).for_each(|(a, b)| *a += b);
+                    (s1, q1)
+                },
+            );
         let count = (2 * n * cg) as f64;
         for gi in 0..groups {
             let s: f64 = sum[gi * cg..(gi + 1) * cg].iter().sum();
