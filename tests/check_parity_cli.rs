@@ -23,7 +23,7 @@ fn the_shared_fixture_passes_with_both_weight_files() {
         let (stdout, stderr) = text(&out);
         assert!(out.status.success(), "{args:?}\n{stdout}\n{stderr}");
         assert!(stdout.contains("parity ok"), "{stdout}");
-        for q in ["rot6d", "dt", "ds"] {
+        for q in ["feat_r", "feat_ts", "kps_feat_r", "kps_feat_ts", "rot6d", "dt", "ds"] {
             assert!(stdout.lines().any(|l| l.starts_with(q) && l.ends_with("ok")), "{q} missing:\n{stdout}");
         }
         for step in 1..=4 {

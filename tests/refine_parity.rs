@@ -63,6 +63,19 @@ fn check(weights: &str) {
     }
     let deviations = fixture.deviations(&results);
     assert_eq!(deviations.len(), 3 + 3 * 4, "every quantity and step is compared");
+
+    // Step-1 dense features, within 2e-2 of each case's largest |feature| (near-tied
+    // kNN neighbours flip between implementations; see the fixture README).
+    let (heads, features) = refiner.first_step_features(&fixture.inputs).unwrap();
+    let feature_dev = fixture.feature_deviations(&features).unwrap();
+    assert_eq!(feature_dev.len(), 4);
+    for d in &feature_dev {
+        eprintln!("{weights}: {} (relative): {:.3e}", d.quantity, d.max_abs);
+        assert!(d.max_abs <= 2e-2, "{weights}: {} {}", d.quantity, d.max_abs);
+    }
+    for (h, r) in heads.iter().zip(&results) {
+        assert_eq!(*h, r.heads[0], "the features call runs the same step 1");
+    }
     for d in &deviations {
         let tolerance = match d.quantity {
             "rotation" | "rot6d" | "dt" => 1e-4,

@@ -111,8 +111,13 @@ pub fn run(args: Args) -> Result<()> {
             Preset::Compact => Config::compact(),
         };
         let model = match &args.weights {
-            Some(w) => GeoRef::load(&cfg, w, &device).with_context(|| format!("loading {}", w.display()))?,
-            None => anyhow::bail!("pass --weights (random initialisation comes with the model's VarMap constructor)"),
+            Some(w) => {
+                // A config shipped beside the weights wins over the preset's widths.
+                let beside = Config::path_beside(w);
+                let cfg = if beside.exists() { Config::load(&beside)? } else { cfg.clone() };
+                GeoRef::load(&cfg, w, &device).with_context(|| format!("loading {}", w.display()))?
+            }
+            None => GeoRef::from_varmap(&cfg, &candle_nn::VarMap::new(), &device).context("initialising a model")?,
         };
         let refiner = GeoRefRefiner::new(model, priors.clone(), device.clone());
         for &iterations in &args.iterations {

@@ -18,7 +18,8 @@ pub struct Args {
     /// Weights to load instead of the fixture's own (safetensors or a PyTorch checkpoint).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Model config JSON; default: the `paper` preset (the release's widths).
+    /// Model config JSON; default: `<weights stem>.json` beside the weights, else the
+    /// `paper` preset (the release's widths).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Largest deviation allowed on rotation-matrix entries and on rot6d.
@@ -33,21 +34,22 @@ pub struct Args {
     /// Largest deviation allowed on sizes and on the size head output ds (metres).
     #[arg(long, default_value_t = 1e-5)]
     pub tolerance_size: f64,
+    /// Largest deviation allowed on the step-1 dense features, relative to each case's
+    /// largest recorded |feature| (near-tied kNN neighbours move a few points' features).
+    #[arg(long, default_value_t = 2e-2)]
+    pub tolerance_feature: f64,
 }
 
 /// Runs `georef check-parity`.
 pub fn run(args: Args) -> Result<()> {
-    let cfg = match &args.config {
-        Some(p) => serde_json::from_str::<Config>(
-            &std::fs::read_to_string(p).with_context(|| format!("reading the model config {}", p.display()))?,
-        )
-        .with_context(|| format!("parsing the model config {}", p.display()))?,
-        None => Config::paper(),
-    };
     let weights = match &args.weights {
         Some(w) => w.clone(),
         None => default_weights(&args.dir)
             .with_context(|| format!("{} has neither weights.safetensors nor weights.pth", args.dir.display()))?,
+    };
+    let cfg = match &args.config {
+        Some(p) => Config::load(p)?,
+        None => Config::load_beside(&weights)?,
     };
     let fixture = ParityFixture::load(&args.dir, cfg.num_points())
         .with_context(|| format!("reading the fixture in {}", args.dir.display()))?;
@@ -60,6 +62,12 @@ pub fn run(args: Args) -> Result<()> {
         .into_iter()
         .collect::<std::result::Result<_, _>>()
         .context("a fixture case could not be refined")?;
+    let mut deviations = Vec::new();
+    if !fixture.features.is_empty() {
+        let (_, features) = refiner.first_step_features(&fixture.inputs).context("computing the step-1 features")?;
+        deviations.extend(fixture.feature_deviations(&features)?);
+    }
+    deviations.extend(fixture.deviations(&results));
 
     println!(
         "{} cases, {} points, {} iterations, weights {}",
@@ -69,13 +77,15 @@ pub fn run(args: Args) -> Result<()> {
         weights.display()
     );
     println!("{:<12} {:>4} {:>12} {:>10}  result", "quantity", "iter", "max |dev|", "tolerance");
+    println!("(features: relative to each case's largest recorded |feature|)");
     let mut failed = Vec::new();
-    for d in fixture.deviations(&results) {
+    for d in deviations {
         let tolerance = match d.quantity {
             "rotation" | "rot6d" => args.tolerance_rotation,
             "dt" => args.tolerance_dt,
             "translation" => args.tolerance_translation,
-            _ => args.tolerance_size,
+            "size" | "ds" => args.tolerance_size,
+            _ => args.tolerance_feature,
         };
         // A NaN deviation fails: it is not <= anything.
         let ok = d.max_abs <= tolerance;

@@ -4,7 +4,7 @@ use super::sampling::ball_sample;
 use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_translation};
 use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::geometry::{Camera, Category, PoseEstimate};
-use crate::model::GeoRef;
+use crate::model::{DenseFeatures, GeoRef, HeadOutputs};
 use crate::priors::Priors;
 use crate::status::StatusCode;
 use candle_core::{DType, Device, Tensor};
@@ -199,44 +199,77 @@ impl GeoRefRefiner {
         states: &[Result<SampledTrajectory, RefineError>],
         active: &[usize],
     ) -> candle_core::Result<Vec<HeadStep>> {
+        let at: Vec<(&SampledInput, PoseEstimate)> = active
+            .iter()
+            .filter_map(|&i| states[i].as_ref().ok().and_then(|t| t.poses.last()).map(|p| (&inputs[i], *p)))
+            .collect();
+        let (obs, prior, size) = self.focalize(&at)?;
+        let out = self.model.forward(&obs, &prior, &size)?;
+        head_steps(&out, at.len())
+    }
+
+    /// The network inputs of one step: `O − t0`, `R0 (s0 ⊙ p)` and `s0`, batched.
+    fn focalize(&self, at: &[(&SampledInput, PoseEstimate)]) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
         let n = self.num_points();
-        let b = active.len();
+        let b = at.len();
         let mut obs: Vec<f32> = Vec::with_capacity(b * n * 3);
         let mut prior = Vec::with_capacity(b * n * 3);
         let mut size = Vec::with_capacity(b * 3);
-        for &i in active {
-            let Ok(traj) = &states[i] else { continue };
-            let pose = traj.poses.last().copied().unwrap_or(inputs[i].initial);
+        for (input, pose) in at {
             let t0 = pose.translation.cast::<f32>();
-            for p in &inputs[i].observed {
+            for p in &input.observed {
                 obs.extend((p - t0).iter());
             }
-            for p in &inputs[i].prior {
+            for p in &input.prior {
                 let k = pose.rotation * pose.size.component_mul(&p.cast::<f64>());
                 prior.extend(k.iter().map(|&c| c as f32));
             }
             size.extend(pose.size.iter().map(|&c| c as f32));
         }
-        let obs = Tensor::from_vec(obs, (b, n, 3), &self.device)?;
-        let prior = Tensor::from_vec(prior, (b, n, 3), &self.device)?;
-        let size = Tensor::from_vec(size, (b, 3), &self.device)?;
-        let out = self.model.forward(&obs, &prior, &size)?;
-        let rows = |t: &Tensor, width: usize| -> candle_core::Result<Vec<Vec<f32>>> {
-            let t = t.to_dtype(DType::F32)?;
-            if t.dims() != [b, width] {
-                candle_core::bail!("head output has shape {:?}, expected ({b}, {width})", t.dims());
-            }
-            t.to_vec2::<f32>()
-        };
-        let (r, t, s) = (rows(&out.rot6d, 6)?, rows(&out.dt, 3)?, rows(&out.ds, 3)?);
-        Ok((0..b)
-            .map(|j| HeadStep {
-                rot6d: std::array::from_fn(|k| r[j][k]),
-                dt: std::array::from_fn(|k| t[j][k]),
-                ds: std::array::from_fn(|k| s[j][k]),
-            })
-            .collect())
+        Ok((
+            Tensor::from_vec(obs, (b, n, 3), &self.device)?,
+            Tensor::from_vec(prior, (b, n, 3), &self.device)?,
+            Tensor::from_vec(size, (b, 3), &self.device)?,
+        ))
     }
+
+    /// The dense features and head outputs of step 1 for `inputs` (a debugging and
+    /// parity aid; every input must be valid).
+    pub fn first_step_features(&self, inputs: &[SampledInput]) -> Result<(Vec<HeadStep>, DenseFeatures), RefineError> {
+        let mut at = Vec::with_capacity(inputs.len());
+        for input in inputs {
+            let initial = sanitize_estimate(&input.initial)
+                .map_err(|(code, reason)| RefineError { id: input.id.clone(), code, reason })?;
+            at.push((input, initial));
+        }
+        let internal = |e: candle_core::Error| RefineError {
+            id: inputs.first().map(|i| i.id.clone()).unwrap_or_default(),
+            code: StatusCode::Internal,
+            reason: format!("the network failed: {e}"),
+        };
+        let (obs, prior, size) = self.focalize(&at).map_err(internal)?;
+        let (out, feats) = self.model.forward_with_features(&obs, &prior, &size).map_err(internal)?;
+        Ok((head_steps(&out, at.len()).map_err(internal)?, feats))
+    }
+}
+
+/// The heads' outputs as per-detection arrays, checked to have batch `b`.
+fn head_steps(out: &HeadOutputs, b: usize) -> candle_core::Result<Vec<HeadStep>> {
+    let rows = |t: &Tensor, width: usize| -> candle_core::Result<Vec<Vec<f32>>> {
+        let t = t.to_dtype(DType::F32)?;
+        if t.dims() != [b, width] {
+            candle_core::bail!("head output has shape {:?}, expected ({b}, {width})", t.dims());
+        }
+        t.to_vec2::<f32>()
+    };
+    let (r, t, s) = (rows(&out.rot6d, 6)?, rows(&out.dt, 3)?, rows(&out.ds, 3)?);
+    Ok((0..b)
+        .map(|j| HeadStep {
+            rot6d: std::array::from_fn(|k| r[j][k]),
+            dt: std::array::from_fn(|k| t[j][k]),
+            ds: std::array::from_fn(|k| s[j][k]),
+        })
+        .collect())
 }
 
 /// Checks an initial estimate, re-orthonormalizing a nearly orthonormal rotation.

@@ -3,11 +3,14 @@
 //!
 //! `cases.safetensors` holds `input.observed`/`input.prior` (B, N, 3), `input.rotation`
 //! (B, 3, 3), `input.translation`/`input.size` (B, 3), `input.camera_k` (B, 3, 3),
-//! optionally `iter1.rot6d` (B, 6), `iter1.dt`/`iter1.ds` (B, 3), and
-//! `iterN.rotation`/`translation`/`size` for N = 1, 2, ….
+//! optionally `iter1.rot6d` (B, 6), `iter1.dt`/`iter1.ds` (B, 3) and the step-1 dense
+//! features `iter1.feat_r`, `iter1.feat_ts`, `iter1.kps_feat_r`, `iter1.kps_feat_ts`
+//! (B, C, K) of the first K points, and `iterN.rotation`/`translation`/`size` for
+//! N = 1, 2, ….
 
 use super::{HeadStep, SampledInput, SampledTrajectory};
 use crate::geometry::PoseEstimate;
+use crate::model::DenseFeatures;
 use candle_core::{DType, Device, Tensor};
 use nalgebra::{Matrix3, Vector3};
 use std::collections::HashMap;
@@ -48,7 +51,23 @@ pub struct ParityFixture {
     pub first_heads: Option<Vec<HeadStep>>,
     /// `expected[i][c]`: case c's estimate after step i + 1.
     pub expected: Vec<Vec<PoseEstimate>>,
+    /// The recorded step-1 dense features, those present of the four.
+    pub features: Vec<RecordedFeature>,
 }
+
+/// One recorded dense feature map of step 1, for the first `points` points.
+#[derive(Debug, Clone)]
+pub struct RecordedFeature {
+    /// `feat_r`, `feat_ts`, `kps_feat_r` or `kps_feat_ts`.
+    pub name: &'static str,
+    /// (B, C, K) as recorded.
+    pub shape: [usize; 3],
+    /// Row-major values.
+    pub values: Vec<f32>,
+}
+
+/// The feature maps a fixture may record, by their key after `iter1.`.
+pub const FEATURE_NAMES: [&str; 4] = ["feat_r", "feat_ts", "kps_feat_r", "kps_feat_ts"];
 
 /// The largest absolute deviation of one quantity at one step, over all cases and entries.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,7 +76,8 @@ pub struct Deviation {
     pub quantity: &'static str,
     /// The step (1-based).
     pub iteration: usize,
-    /// max |ours − recorded|; NaN when either side is not finite.
+    /// max |ours − recorded|; NaN when either side is not finite. For features it is
+    /// relative: per case divided by that case's largest recorded |feature|.
     pub max_abs: f64,
 }
 
@@ -150,7 +170,20 @@ impl ParityFixture {
         if expected.is_empty() {
             return Err(FixtureError::Missing("iter1.rotation".into()));
         }
-        Ok(ParityFixture { inputs, first_heads, expected })
+        let mut features = Vec::new();
+        for name in FEATURE_NAMES {
+            let key = format!("iter1.{name}");
+            let Some(t) = tensors.map.get(&key) else { continue };
+            let shape = match *t.dims() {
+                [tb, c, k] if tb == b && k <= n => [tb, c, k],
+                _ => {
+                    return Err(FixtureError::Shape { key, got: t.dims().to_vec(), want: vec![b, 0, n] });
+                }
+            };
+            let values = tensors.get(&key, &shape)?;
+            features.push(RecordedFeature { name, shape, values });
+        }
+        Ok(ParityFixture { inputs, first_heads, expected, features })
     }
 
     /// How many steps the fixture records.
@@ -205,6 +238,43 @@ impl ParityFixture {
             });
         }
         out
+    }
+
+    /// The relative deviation of our step-1 dense features (layout (B, C, N)) from the
+    /// recorded ones: per case, max |ours − recorded| over the recorded points and
+    /// channels divided by the case's largest recorded |feature|; the worst case.
+    pub fn feature_deviations(&self, ours: &DenseFeatures) -> Result<Vec<Deviation>, FixtureError> {
+        let mut out = Vec::new();
+        for rec in &self.features {
+            let t = match rec.name {
+                "feat_r" => &ours.feat_r,
+                "feat_ts" => &ours.feat_ts,
+                "kps_feat_r" => &ours.kps_feat_r,
+                _ => &ours.kps_feat_ts,
+            };
+            let [b, c, k] = rec.shape;
+            let read = |e: candle_core::Error| FixtureError::Read { path: PathBuf::from(rec.name), reason: e.to_string() };
+            let dims = t.dims();
+            if dims.len() != 3 || dims[0] != b || dims[1] != c || dims[2] < k {
+                return Err(FixtureError::Shape { key: rec.name.into(), got: dims.to_vec(), want: vec![b, c, k] });
+            }
+            let got = t
+                .narrow(2, 0, k)
+                .and_then(|t| t.to_dtype(DType::F32))
+                .and_then(|t| t.flatten_all())
+                .and_then(|t| t.to_vec1::<f32>())
+                .map_err(read)?;
+            let per_case = c * k;
+            let max_abs = (0..b)
+                .map(|i| {
+                    let (g, w) = (&got[i * per_case..(i + 1) * per_case], &rec.values[i * per_case..(i + 1) * per_case]);
+                    let scale = w.iter().map(|v| f64::from(v.abs())).fold(0.0, worse);
+                    max_abs_diff(g.iter().zip(w).map(|(a, b)| (f64::from(*a), f64::from(*b)))) / scale
+                })
+                .fold(0.0, worse);
+            out.push(Deviation { quantity: rec.name, iteration: 1, max_abs });
+        }
+        Ok(out)
     }
 }
 
