@@ -81,6 +81,26 @@ fn detections(priors: &Priors, count: usize, rng: &mut ChaCha8Rng) -> Vec<Detect
         .collect()
 }
 
+/// A freshly initialised network whose steps stay valid.
+///
+/// The release's initialisation makes every head output nearly 0, and vz ≈ 0 would put
+/// the object at depth 0 after one step, ending the refinement there. Biasing the
+/// translation head to the identity step (vz ≈ 1) keeps every timed step running; the
+/// arithmetic, and so the timing, does not depend on the values.
+fn random_model(cfg: &Config, device: &Device) -> Result<GeoRef> {
+    let varmap = candle_nn::VarMap::new();
+    let mut model = GeoRef::from_varmap(cfg, &varmap, device)?;
+    {
+        let vars = varmap.data().lock().map_err(|_| anyhow::anyhow!("the VarMap lock is poisoned"))?;
+        let bias = vars
+            .get("ts_head.head_t.conv_p.bias")
+            .context("the network has no ts_head.head_t.conv_p.bias")?;
+        bias.set(&candle_core::Tensor::ones(1, candle_core::DType::F32, device)?)?;
+    }
+    model.sync_fast()?;
+    Ok(model)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let m = v.len() / 2;
@@ -117,7 +137,7 @@ pub fn run(args: Args) -> Result<()> {
                 let cfg = if beside.exists() { Config::load(&beside)? } else { cfg.clone() };
                 GeoRef::load(&cfg, w, &device).with_context(|| format!("loading {}", w.display()))?
             }
-            None => GeoRef::from_varmap(&cfg, &candle_nn::VarMap::new(), &device).context("initialising a model")?,
+            None => random_model(&cfg, &device).context("initialising a model")?,
         };
         let refiner = GeoRefRefiner::new(model, priors.clone(), device.clone());
         for &iterations in &args.iterations {
