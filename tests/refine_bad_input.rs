@@ -134,6 +134,18 @@ fn unloaded_prior_is_an_unknown_class() {
     let e = err(&out[0]);
     assert_eq!(e.code, StatusCode::UnknownClass);
     assert!(e.reason.contains("no prior"), "{}", e.reason);
+
+    // Loaded at run time through the shared refiner, the prior is used from the next call;
+    // a bad replacement is refused and the loaded one kept.
+    refiner.set_prior(Category::Mug, &Priors::shipped_dir().join("mug.ply")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.ply");
+    std::fs::write(&bad, b"ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n").unwrap();
+    assert!(refiner.set_prior(Category::Mug, &bad).is_err());
+    assert_eq!(refiner.priors().get(Category::Mug).map(<[_]>::len), Some(1024));
+    let det = detection("m", "mug", pose(), cloud(&priors, &pose()));
+    let out = refiner.refine_batch(&Camera::REAL275, &[det], &RefineOptions { iterations: 1, seed: 0 });
+    assert!(out[0].is_ok(), "{:?}", out[0].as_ref().err());
 }
 
 #[test]

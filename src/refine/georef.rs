@@ -5,12 +5,14 @@ use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_tr
 use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::geometry::{Camera, Category, PoseEstimate};
 use crate::model::{DenseFeatures, GeoRef, HeadOutputs};
-use crate::priors::Priors;
+use crate::priors::{PriorError, Priors};
 use crate::status::StatusCode;
 use candle_core::{DType, Device, Tensor};
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+use std::sync::RwLock;
 
 /// One detection's network input, already sampled: what the parity fixture records.
 #[derive(Debug, Clone)]
@@ -52,14 +54,15 @@ pub struct SampledTrajectory {
 /// GeoReF around a loaded network and the category priors.
 pub struct GeoRefRefiner {
     model: GeoRef,
-    priors: Priors,
+    /// Behind a lock so that a running node can swap a prior through a shared refiner.
+    priors: RwLock<Priors>,
     device: Device,
 }
 
 impl GeoRefRefiner {
     /// A refiner running `model` (whose tensors live on `device`) with `priors`.
     pub fn new(model: GeoRef, priors: Priors, device: Device) -> GeoRefRefiner {
-        GeoRefRefiner { model, priors, device }
+        GeoRefRefiner { model, priors: RwLock::new(priors), device }
     }
 
     /// The network.
@@ -67,14 +70,23 @@ impl GeoRefRefiner {
         &self.model
     }
 
-    /// The priors in use.
-    pub fn priors(&self) -> &Priors {
-        &self.priors
+    /// A copy of the priors in use.
+    pub fn priors(&self) -> Priors {
+        self.read_priors().clone()
     }
 
-    /// The priors, to replace one (`Priors::set` keeps the old prior on a bad file).
-    pub fn priors_mut(&mut self) -> &mut Priors {
-        &mut self.priors
+    /// Replaces the prior of `category` from a PLY file; on error the old one is kept.
+    /// Takes effect from the next `refine_batch` call.
+    pub fn set_prior(&self, category: Category, path: &Path) -> Result<(), PriorError> {
+        // A prior file is a few kB: reading it under the lock stalls refinement briefly.
+        let mut priors = self.priors.write().unwrap_or_else(|poisoned| poisoned.into_inner());
+        priors.set(category, path)
+    }
+
+    fn read_priors(&self) -> std::sync::RwLockReadGuard<'_, Priors> {
+        // `Priors::set` changes the map only after the file checked out, so a panic
+        // while the lock was held cannot leave a half-written prior: poison is harmless.
+        self.priors.read().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
     /// Points per cloud the network takes (observed and prior alike).
@@ -89,8 +101,8 @@ impl GeoRefRefiner {
             fail(StatusCode::UnknownClass, e.to_string())
         })?;
         let n = self.num_points();
-        let prior = self
-            .priors
+        let priors = self.read_priors();
+        let prior = priors
             .get(category)
             .ok_or_else(|| fail(StatusCode::UnknownClass, format!("no prior is loaded for {category}")))?;
         if prior.len() < n {
