@@ -206,9 +206,16 @@ fn degenerate_network_results_fail_that_detection_only() {
     assert!(shrink < 0.0, "the fixture weights shrink some axis: {ds:?}");
     let mut tiny = p;
     tiny.size[axis] = f64::from(-shrink) * 1e-3;
-    let out = refiner.refine_sampled(&[input("fine", p), input("tiny", tiny), input("fine2", p)], 4);
+    let mut no_focal = input("no-focal", p);
+    no_focal.fx = 0.0;
+    let mut short = input("short", p);
+    short.observed.truncate(100);
+    let out = refiner.refine_sampled(&[input("fine", p), input("tiny", tiny), input("fine2", p), no_focal, short], 4);
     assert!(out[0].is_ok() && out[2].is_ok());
     let e = out[1].as_ref().unwrap_err();
     assert_eq!(e.code, StatusCode::Internal);
     assert!(e.reason.contains("size update"), "{}", e.reason);
+    assert_eq!(out[3].as_ref().unwrap_err().code, StatusCode::NoCameraInfo);
+    let e = out[4].as_ref().unwrap_err();
+    assert!(e.reason.contains("expected 512 observed"), "{}", e.reason);
 }

@@ -112,12 +112,7 @@ impl GeoRefRefiner {
             ));
         }
         let initial = sanitize_estimate(&det.initial).map_err(|(code, reason)| fail(code, reason))?;
-        if !(camera.fx.is_finite() && camera.fy.is_finite() && camera.fx > 0.0 && camera.fy > 0.0) {
-            return Err(fail(
-                StatusCode::NoCameraInfo,
-                format!("unusable focal lengths fx = {}, fy = {}", camera.fx, camera.fy),
-            ));
-        }
+        check_focal(camera.fx, camera.fy).map_err(|reason| fail(StatusCode::NoCameraInfo, reason))?;
         let finite: Vec<Point3<f32>> = det.points.iter().copied().filter(|p| p.iter().all(|c| c.is_finite())).collect();
         let dropped = det.points.len() - finite.len();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -160,6 +155,7 @@ impl GeoRefRefiner {
                 if !finite(&inp.observed) || !finite(&inp.prior) {
                     return Err(fail(StatusCode::Internal, "the sampled points are not all finite".into()));
                 }
+                check_focal(inp.fx, inp.fy).map_err(|reason| fail(StatusCode::NoCameraInfo, reason))?;
                 let initial = sanitize_estimate(&inp.initial).map_err(|(code, reason)| fail(code, reason))?;
                 Ok(SampledTrajectory { poses: vec![initial], heads: Vec::new() })
             })
@@ -282,6 +278,15 @@ fn head_steps(out: &HeadOutputs, b: usize) -> candle_core::Result<Vec<HeadStep>>
             ds: std::array::from_fn(|k| s[j][k]),
         })
         .collect())
+}
+
+/// The translation update divides by the focal lengths: they must be positive.
+fn check_focal(fx: f64, fy: f64) -> Result<(), String> {
+    if fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("unusable focal lengths fx = {fx}, fy = {fy}"))
+    }
 }
 
 /// Checks an initial estimate, re-orthonormalizing a nearly orthonormal rotation.
