@@ -4,13 +4,15 @@ use super::sampling::ball_sample;
 use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_translation};
 use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::geometry::{Camera, Category, PoseEstimate};
-use crate::model::GeoRef;
-use crate::priors::Priors;
+use crate::model::{DenseFeatures, GeoRef, HeadOutputs};
+use crate::priors::{PriorError, Priors};
 use crate::status::StatusCode;
 use candle_core::{DType, Device, Tensor};
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use std::path::Path;
+use std::sync::RwLock;
 
 /// One detection's network input, already sampled: what the parity fixture records.
 #[derive(Debug, Clone)]
@@ -52,14 +54,15 @@ pub struct SampledTrajectory {
 /// GeoReF around a loaded network and the category priors.
 pub struct GeoRefRefiner {
     model: GeoRef,
-    priors: Priors,
+    /// Behind a lock so that a running node can swap a prior through a shared refiner.
+    priors: RwLock<Priors>,
     device: Device,
 }
 
 impl GeoRefRefiner {
     /// A refiner running `model` (whose tensors live on `device`) with `priors`.
     pub fn new(model: GeoRef, priors: Priors, device: Device) -> GeoRefRefiner {
-        GeoRefRefiner { model, priors, device }
+        GeoRefRefiner { model, priors: RwLock::new(priors), device }
     }
 
     /// The network.
@@ -67,14 +70,23 @@ impl GeoRefRefiner {
         &self.model
     }
 
-    /// The priors in use.
-    pub fn priors(&self) -> &Priors {
-        &self.priors
+    /// A copy of the priors in use.
+    pub fn priors(&self) -> Priors {
+        self.read_priors().clone()
     }
 
-    /// The priors, to replace one (`Priors::set` keeps the old prior on a bad file).
-    pub fn priors_mut(&mut self) -> &mut Priors {
-        &mut self.priors
+    /// Replaces the prior of `category` from a PLY file; on error the old one is kept.
+    /// Takes effect from the next `refine_batch` call.
+    pub fn set_prior(&self, category: Category, path: &Path) -> Result<(), PriorError> {
+        // A prior file is a few kB: reading it under the lock stalls refinement briefly.
+        let mut priors = self.priors.write().unwrap_or_else(|poisoned| poisoned.into_inner());
+        priors.set(category, path)
+    }
+
+    fn read_priors(&self) -> std::sync::RwLockReadGuard<'_, Priors> {
+        // `Priors::set` changes the map only after the file checked out, so a panic
+        // while the lock was held cannot leave a half-written prior: poison is harmless.
+        self.priors.read().unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
     /// Points per cloud the network takes (observed and prior alike).
@@ -89,8 +101,8 @@ impl GeoRefRefiner {
             fail(StatusCode::UnknownClass, e.to_string())
         })?;
         let n = self.num_points();
-        let prior = self
-            .priors
+        let priors = self.read_priors();
+        let prior = priors
             .get(category)
             .ok_or_else(|| fail(StatusCode::UnknownClass, format!("no prior is loaded for {category}")))?;
         if prior.len() < n {
@@ -100,12 +112,7 @@ impl GeoRefRefiner {
             ));
         }
         let initial = sanitize_estimate(&det.initial).map_err(|(code, reason)| fail(code, reason))?;
-        if !(camera.fx.is_finite() && camera.fy.is_finite() && camera.fx > 0.0 && camera.fy > 0.0) {
-            return Err(fail(
-                StatusCode::NoCameraInfo,
-                format!("unusable focal lengths fx = {}, fy = {}", camera.fx, camera.fy),
-            ));
-        }
+        check_focal(camera.fx, camera.fy).map_err(|reason| fail(StatusCode::NoCameraInfo, reason))?;
         let finite: Vec<Point3<f32>> = det.points.iter().copied().filter(|p| p.iter().all(|c| c.is_finite())).collect();
         let dropped = det.points.len() - finite.len();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -148,6 +155,7 @@ impl GeoRefRefiner {
                 if !finite(&inp.observed) || !finite(&inp.prior) {
                     return Err(fail(StatusCode::Internal, "the sampled points are not all finite".into()));
                 }
+                check_focal(inp.fx, inp.fy).map_err(|reason| fail(StatusCode::NoCameraInfo, reason))?;
                 let initial = sanitize_estimate(&inp.initial).map_err(|(code, reason)| fail(code, reason))?;
                 Ok(SampledTrajectory { poses: vec![initial], heads: Vec::new() })
             })
@@ -199,43 +207,85 @@ impl GeoRefRefiner {
         states: &[Result<SampledTrajectory, RefineError>],
         active: &[usize],
     ) -> candle_core::Result<Vec<HeadStep>> {
+        let at: Vec<(&SampledInput, PoseEstimate)> = active
+            .iter()
+            .filter_map(|&i| states[i].as_ref().ok().and_then(|t| t.poses.last()).map(|p| (&inputs[i], *p)))
+            .collect();
+        let (obs, prior, size) = self.focalize(&at)?;
+        let out = self.model.forward(&obs, &prior, &size)?;
+        head_steps(&out, at.len())
+    }
+
+    /// The network inputs of one step: `O − t0`, `R0 (s0 ⊙ p)` and `s0`, batched.
+    fn focalize(&self, at: &[(&SampledInput, PoseEstimate)]) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
         let n = self.num_points();
-        let b = active.len();
+        let b = at.len();
         let mut obs: Vec<f32> = Vec::with_capacity(b * n * 3);
         let mut prior = Vec::with_capacity(b * n * 3);
         let mut size = Vec::with_capacity(b * 3);
-        for &i in active {
-            let Ok(traj) = &states[i] else { continue };
-            let pose = traj.poses.last().copied().unwrap_or(inputs[i].initial);
+        for (input, pose) in at {
             let t0 = pose.translation.cast::<f32>();
-            for p in &inputs[i].observed {
+            for p in &input.observed {
                 obs.extend((p - t0).iter());
             }
-            for p in &inputs[i].prior {
+            for p in &input.prior {
                 let k = pose.rotation * pose.size.component_mul(&p.cast::<f64>());
                 prior.extend(k.iter().map(|&c| c as f32));
             }
             size.extend(pose.size.iter().map(|&c| c as f32));
         }
-        let obs = Tensor::from_vec(obs, (b, n, 3), &self.device)?;
-        let prior = Tensor::from_vec(prior, (b, n, 3), &self.device)?;
-        let size = Tensor::from_vec(size, (b, 3), &self.device)?;
-        let out = self.model.forward(&obs, &prior, &size)?;
-        let rows = |t: &Tensor, width: usize| -> candle_core::Result<Vec<Vec<f32>>> {
-            let t = t.to_dtype(DType::F32)?;
-            if t.dims() != [b, width] {
-                candle_core::bail!("head output has shape {:?}, expected ({b}, {width})", t.dims());
-            }
-            t.to_vec2::<f32>()
+        Ok((
+            Tensor::from_vec(obs, (b, n, 3), &self.device)?,
+            Tensor::from_vec(prior, (b, n, 3), &self.device)?,
+            Tensor::from_vec(size, (b, 3), &self.device)?,
+        ))
+    }
+
+    /// The dense features and head outputs of step 1 for `inputs` (a debugging and
+    /// parity aid; every input must be valid).
+    pub fn first_step_features(&self, inputs: &[SampledInput]) -> Result<(Vec<HeadStep>, DenseFeatures), RefineError> {
+        let mut at = Vec::with_capacity(inputs.len());
+        for input in inputs {
+            let initial = sanitize_estimate(&input.initial)
+                .map_err(|(code, reason)| RefineError { id: input.id.clone(), code, reason })?;
+            at.push((input, initial));
+        }
+        let internal = |e: candle_core::Error| RefineError {
+            id: inputs.first().map(|i| i.id.clone()).unwrap_or_default(),
+            code: StatusCode::Internal,
+            reason: format!("the network failed: {e}"),
         };
-        let (r, t, s) = (rows(&out.rot6d, 6)?, rows(&out.dt, 3)?, rows(&out.ds, 3)?);
-        Ok((0..b)
-            .map(|j| HeadStep {
-                rot6d: std::array::from_fn(|k| r[j][k]),
-                dt: std::array::from_fn(|k| t[j][k]),
-                ds: std::array::from_fn(|k| s[j][k]),
-            })
-            .collect())
+        let (obs, prior, size) = self.focalize(&at).map_err(internal)?;
+        let (out, feats) = self.model.forward_with_features(&obs, &prior, &size).map_err(internal)?;
+        Ok((head_steps(&out, at.len()).map_err(internal)?, feats))
+    }
+}
+
+/// The heads' outputs as per-detection arrays, checked to have batch `b`.
+fn head_steps(out: &HeadOutputs, b: usize) -> candle_core::Result<Vec<HeadStep>> {
+    let rows = |t: &Tensor, width: usize| -> candle_core::Result<Vec<Vec<f32>>> {
+        let t = t.to_dtype(DType::F32)?;
+        if t.dims() != [b, width] {
+            candle_core::bail!("head output has shape {:?}, expected ({b}, {width})", t.dims());
+        }
+        t.to_vec2::<f32>()
+    };
+    let (r, t, s) = (rows(&out.rot6d, 6)?, rows(&out.dt, 3)?, rows(&out.ds, 3)?);
+    Ok((0..b)
+        .map(|j| HeadStep {
+            rot6d: std::array::from_fn(|k| r[j][k]),
+            dt: std::array::from_fn(|k| t[j][k]),
+            ds: std::array::from_fn(|k| s[j][k]),
+        })
+        .collect())
+}
+
+/// The translation update divides by the focal lengths: they must be positive.
+fn check_focal(fx: f64, fy: f64) -> Result<(), String> {
+    if fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("unusable focal lengths fx = {fx}, fy = {fy}"))
     }
 }
 
