@@ -8,6 +8,7 @@
 
 pub mod geometry;
 pub mod model;
+pub mod msgs;
 pub mod priors;
 pub mod refine;
 pub mod status;
