@@ -6,6 +6,7 @@
 //! network ([`model`], candle) → poses → publish / write bag / metrics ([`eval`]).
 //! The model knows nothing of ROS; the ROS layer knows nothing of tensors.
 
+pub mod bag;
 pub mod geometry;
 pub mod model;
 pub mod msgs;
