@@ -7,6 +7,7 @@
 //! The model knows nothing of ROS; the ROS layer knows nothing of tensors.
 
 pub mod bag;
+pub mod frame;
 pub mod geometry;
 pub mod model;
 pub mod msgs;
