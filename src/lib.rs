@@ -7,7 +7,9 @@
 //! The model knows nothing of ROS; the ROS layer knows nothing of tensors.
 
 pub mod geometry;
+pub mod icp;
 pub mod model;
 pub mod priors;
 pub mod refine;
 pub mod status;
+pub mod synth;
