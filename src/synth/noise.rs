@@ -194,14 +194,14 @@ pub const MAX_RELATIVE_SIZE_ERROR: f64 = 0.6;
 impl Default for InitNoise {
     fn default() -> Self {
         InitNoise {
-            rot_median_deg: 14.0,
-            rot_log_sigma: 0.55,
+            rot_median_deg: 10.0,
+            rot_log_sigma: 0.6,
             rot_max_deg: 60.0,
-            trans_median_m: 0.022,
-            trans_log_sigma: 0.4,
+            trans_median_m: 0.018,
+            trans_log_sigma: 0.45,
             trans_z_stretch: 1.5,
-            size_sigma: 0.10,
-            size_axis_sigma: 0.05,
+            size_sigma: 0.08,
+            size_axis_sigma: 0.04,
             outlier_prob: 0.05,
         }
     }
