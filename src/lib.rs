@@ -10,6 +10,7 @@ pub mod eval;
 pub mod geometry;
 pub mod icp;
 pub mod model;
+pub mod msgs;
 pub mod priors;
 pub mod refine;
 pub mod status;
