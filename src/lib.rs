@@ -15,5 +15,6 @@ pub mod model;
 pub mod msgs;
 pub mod priors;
 pub mod refine;
+pub mod replay;
 pub mod status;
 pub mod synth;

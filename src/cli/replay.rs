@@ -1,10 +1,131 @@
-//! PLACEHOLDER: replaced by the work that owns this subcommand.
+//! `georef replay IN.mcap --out OUT.mcap`: refine every detection of a bag.
 
-/// Arguments of this subcommand.
+use anyhow::{bail, Context};
+use candle_core::Device;
+use georef::geometry::Category;
+use georef::icp::{IcpConfig, IcpRefiner};
+use georef::model::{Config, GeoRef};
+use georef::priors::Priors;
+use georef::refine::{GeoRefRefiner, PoseRefiner, RefineOptions};
+use georef::replay::{replay, ReplayOptions};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+
+/// The refinement method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Method {
+    /// The GeoReF network.
+    Georef,
+    /// The ICP baseline.
+    Icp,
+}
+
+/// Where the refiner comes from: shared by the subcommands that refine.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RefinerArgs {
+    /// Refinement method.
+    #[arg(long, value_enum, default_value_t = Method::Georef)]
+    pub method: Method,
+    /// GeoReF weights (safetensors or the authors' .pth); a `<name>.json` config beside
+    /// them wins over the paper's widths. Default: config/models/georef.safetensors.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Use randomly initialized weights (for demos and tests of the plumbing only).
+    #[arg(long, conflicts_with = "model")]
+    pub random_weights: bool,
+    /// Directory of the category priors (`<category>.ply`).
+    #[arg(long, default_value_os_t = Priors::shipped_dir())]
+    pub priors: PathBuf,
+    /// Replace one category's prior: `--prior mug=my_mug.ply` (repeatable).
+    #[arg(long = "prior", value_name = "CATEGORY=FILE")]
+    pub prior: Vec<String>,
+}
+
+/// The default weights path, relative to the crate (the shipped model).
+fn shipped_model() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("config/models/georef.safetensors")
+}
+
+impl RefinerArgs {
+    /// Loads the priors and the model and builds the refiner.
+    pub fn build(&self) -> anyhow::Result<Box<dyn PoseRefiner>> {
+        let mut priors = Priors::load_dir(&self.priors)
+            .with_context(|| format!("loading the category priors from {}", self.priors.display()))?;
+        for spec in &self.prior {
+            let (cat, file) = spec
+                .split_once('=')
+                .with_context(|| format!("--prior {spec:?}: expected CATEGORY=FILE"))?;
+            let category: Category = cat.parse().with_context(|| format!("--prior {spec:?}"))?;
+            priors.set(category, Path::new(file)).with_context(|| format!("--prior {spec:?}"))?;
+        }
+        if self.method == Method::Icp {
+            return Ok(Box::new(IcpRefiner::new(&priors, IcpConfig::default())));
+        }
+        let device = Device::Cpu;
+        let model = if self.random_weights {
+            GeoRef::from_varmap(&Config::paper(), &candle_nn::VarMap::new(), &device)
+                .context("initialising random weights")?
+        } else {
+            let path = self.model.clone().unwrap_or_else(shipped_model);
+            if !path.exists() {
+                bail!("no model at {} (pass --model FILE, or --random-weights to test the plumbing)", path.display());
+            }
+            let beside = Config::path_beside(&path);
+            let cfg = if beside.exists() {
+                Config::load(&beside).with_context(|| format!("reading {}", beside.display()))?
+            } else {
+                Config::paper()
+            };
+            GeoRef::load(&cfg, &path, &device).with_context(|| format!("loading {}", path.display()))?
+        };
+        Ok(Box::new(GeoRefRefiner::new(model, priors, device)))
+    }
+}
+
+/// Arguments of `georef replay`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Input bag (the replay layout, see docs/bag-layout.md).
+    pub input: PathBuf,
+    /// Output bag: the input's messages plus refined, status and markers.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Refinement iterations.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=10))]
+    pub iterations: u32,
+    /// Seed of the point sampling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Incomplete frames held while pairing before the oldest is given up.
+    #[arg(long, default_value_t = 64)]
+    pub max_pending: usize,
+    /// The refiner.
+    #[command(flatten)]
+    pub refiner: RefinerArgs,
+}
 
-/// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+/// Runs the replay and prints its summary (and metrics when the bag has ground truth).
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.input == args.out {
+        bail!("--out must differ from the input bag");
+    }
+    let refiner = args.refiner.build()?;
+    let options = ReplayOptions {
+        refine: RefineOptions { iterations: args.iterations as usize, seed: args.seed },
+        max_pending: args.max_pending,
+    };
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} replay [{elapsed_precise}] {wide_bar} {bytes}/{total_bytes} ({eta})")
+            .expect("valid template"),
+    );
+    let summary = replay(&args.input, &args.out, refiner.as_ref(), &options, &mut |done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+    })
+    .with_context(|| format!("replaying {} into {}", args.input.display(), args.out.display()))?;
+    bar.finish_and_clear();
+    println!("{} ({}) → {}", args.input.display(), refiner.name(), args.out.display());
+    print!("{}", summary.report());
+    Ok(())
 }
