@@ -6,9 +6,15 @@
 //! network ([`model`], candle) → poses → publish / write bag / metrics ([`eval`]).
 //! The model knows nothing of ROS; the ROS layer knows nothing of tensors.
 
+pub mod bag;
 pub mod eval;
+pub mod frame;
 pub mod geometry;
+pub mod icp;
 pub mod model;
+pub mod msgs;
 pub mod priors;
 pub mod refine;
+pub mod replay;
 pub mod status;
+pub mod synth;
