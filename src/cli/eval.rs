@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context as _;
 use clap::ArgGroup;
 
-use georef::eval::{self, FrameEval, Metrics};
+use georef::eval::{self, Metrics};
 
 /// How the metrics are printed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -26,10 +26,10 @@ pub struct Args {
     #[arg(long)]
     pub json: Option<PathBuf>,
     /// The Detection3DArray topic scored (e.g. /georef/detections for the initial poses).
-    #[arg(long, default_value = "/georef/refined")]
+    #[arg(long, default_value = eval::bag::DEFAULT_PREDICTIONS)]
     pub predictions: String,
     /// The Detection3DArray topic of the ground truth.
-    #[arg(long, default_value = "/georef/ground_truth")]
+    #[arg(long, default_value = eval::bag::DEFAULT_GROUND_TRUTH)]
     pub ground_truth: String,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Table)]
@@ -44,7 +44,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .with_context(|| format!("reading {}", path.display()))?;
             eval::frames_from_json(&text).with_context(|| format!("in {}", path.display()))?
         }
-        (None, Some(bag)) => frames_from_bag(bag, &args.predictions, &args.ground_truth)?,
+        (None, Some(bag)) => {
+            let read = eval::bag::frames_from_bag(bag, &args.predictions, &args.ground_truth)
+                .with_context(|| format!("scoring {} in {}", args.predictions, bag.display()))?;
+            if let Some(damage) = &read.damage {
+                tracing::warn!(
+                    "{} is damaged, scoring the {} frames before it: {damage}",
+                    bag.display(),
+                    read.frames.len()
+                );
+            }
+            if read.unpaired_predictions > 0 {
+                tracing::warn!(
+                    "{} prediction stamps have no ground truth and are not scored",
+                    read.unpaired_predictions
+                );
+            }
+            read.frames
+        }
         (None, None) => anyhow::bail!("give a bag or --json FILE"),
     };
     let metrics = eval::evaluate(&frames);
@@ -65,15 +82,4 @@ fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-fn frames_from_bag(
-    bag: &std::path::Path,
-    _predictions: &str,
-    _ground_truth: &str,
-) -> anyhow::Result<Vec<FrameEval>> {
-    anyhow::bail!(
-        "{}: scoring bags needs the bag reader, which is not merged yet; use --json",
-        bag.display()
-    )
 }

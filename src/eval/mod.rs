@@ -27,6 +27,8 @@
 //! `argsort`); among equal pose errors the earlier ground truth.
 
 mod ap;
+pub mod bag;
+pub mod detections;
 mod geometry;
 mod input;
 mod metrics;
