@@ -435,3 +435,28 @@ fn json_output_has_the_issue_shape() {
     assert_eq!(v["per_class"]["camera"]["5deg2cm"], 100.0);
     assert!((v["mean"]["10deg10cm"].as_f64().unwrap() - 100.0 / 6.0).abs() < 1e-9);
 }
+
+#[test]
+fn compact_table_has_one_row_of_means_per_result() {
+    let perfect = evaluate(&[frame(
+        "f",
+        vec![gt(Category::Camera, cube())],
+        vec![pred(Category::Camera, cube(), 0.9)],
+    )]);
+    let missed = evaluate(&[frame("f", vec![gt(Category::Camera, cube())], vec![])]);
+    let text = georef::eval::table_rows(&[("initial", &missed), ("iter 1", &perfect)]);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 3, "{text}");
+    assert!(lines[0].contains("IoU50") && lines[0].contains("5cm"));
+    let initial: Vec<&str> = lines[1].split_whitespace().collect();
+    assert_eq!(initial[0], "initial");
+    assert!(initial[1..].iter().all(|v| *v == "0.0"), "{}", lines[1]);
+    assert!(lines[2].starts_with("iter 1"));
+    // 100 / 6 in every column.
+    assert_eq!(
+        lines[2].split_whitespace().filter(|v| *v == "16.7").count(),
+        12,
+        "{}",
+        lines[2]
+    );
+}
