@@ -8,9 +8,13 @@
 
 pub mod bag;
 pub mod eval;
+pub mod frame;
 pub mod geometry;
+pub mod icp;
 pub mod model;
 pub mod msgs;
 pub mod priors;
 pub mod refine;
+pub mod replay;
 pub mod status;
+pub mod synth;
