@@ -9,5 +9,6 @@
 pub mod geometry;
 pub mod model;
 pub mod priors;
+pub mod real275;
 pub mod refine;
 pub mod status;

@@ -1,0 +1,10 @@
+//! REAL275 → replayable bag: the NOCS on-disk layout (depth and mask PNGs, meta
+//! files, label pickles) plus CATRE's initial-pose file, read without Python.
+
+pub mod convert;
+pub mod depth;
+pub mod init;
+pub mod label;
+pub mod meta;
+pub mod pickle;
+pub mod rle;
