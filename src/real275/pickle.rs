@@ -4,7 +4,8 @@
 //! Python 3 with pickle protocols 2, 3 or 4 and by numpy 1.x or 2.x. This reader
 //! implements exactly that subset — the container and scalar opcodes, the memo, and
 //! the four numpy globals (`_reconstruct`, `ndarray`, `dtype`, `scalar`, under both
-//! `numpy.core` and `numpy._core`) plus `_codecs.encode` — and rejects everything
+//! `numpy.core` and `numpy._core`) plus the two ways protocol 2 spells byte strings,
+//! `_codecs.encode(str, "latin1")` and `bytes()` — and rejects everything
 //! else with the offending opcode or global named. General-purpose pickle crates were
 //! not used because none of them rebuilds numpy arrays: serde-pickle turns unknown
 //! globals into opaque placeholders (so an array silently disappears) and candle's
@@ -285,6 +286,8 @@ enum Global {
     DtypeType,
     Scalar,
     CodecsEncode,
+    /// `bytes`: protocol 2 writes an empty byte string as `bytes()`.
+    Bytes,
 }
 
 impl Global {
@@ -296,6 +299,7 @@ impl Global {
             ("numpy", "ndarray") => Some(Global::NdarrayType),
             ("numpy", "dtype") => Some(Global::DtypeType),
             ("_codecs", "encode") => Some(Global::CodecsEncode),
+            ("__builtin__" | "builtins", "bytes") => Some(Global::Bytes),
             _ => None,
         }
     }
@@ -575,6 +579,7 @@ impl<'a> Machine<'a> {
                     .map_err(|_| self.malformed(offset, "_codecs.encode of a non-latin1 string"))?;
                 Obj::Bytes(bytes)
             }
+            (Global::Bytes, []) => Obj::Bytes(Vec::new()),
             (g, a) => {
                 let kinds: Vec<&str> = a.iter().map(Obj::kind).collect();
                 return Err(self.malformed(offset, format!("unsupported call {g:?}({})", kinds.join(", "))));
