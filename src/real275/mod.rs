@@ -2,6 +2,7 @@
 //! files, label pickles) plus CATRE's initial-pose file, read without Python.
 
 pub mod convert;
+pub mod dataset;
 pub mod depth;
 pub mod init;
 pub mod label;
