@@ -212,3 +212,23 @@ fn unusable_inputs_as_a_whole_are_errors() {
     let err = convert(&options(&root), |_| Ok::<(), std::convert::Infallible>(()), |_, _| {}).unwrap_err();
     assert!(err.to_string().contains("init_pose_spd_nocs_real.json"), "{err}");
 }
+
+#[test]
+fn three_channel_depth_encoding_converts_identically() {
+    let (_dir, root) = copy_fixture();
+    let path = root.join("REAL/real_test/scene_1/0000_depth.png");
+    let grey = image::open(&path).unwrap().into_luma16();
+    // The NOCS encoding (as OpenCV writes BGR): green high byte, red low byte, 32001 = none.
+    let rgb = image::RgbImage::from_fn(grey.width(), grey.height(), |u, v| {
+        let d = match grey.get_pixel(u, v).0[0] {
+            0 => 32001u16,
+            d => d,
+        };
+        image::Rgb([(d & 0xff) as u8, (d >> 8) as u8, 77])
+    });
+    rgb.save(&path).unwrap();
+    let (frames, summary) = run(&options(&root));
+    assert!(summary.skipped.is_empty(), "{summary}");
+    let (base, _) = run(&options(Path::new(FIXTURE)));
+    assert_eq!(frames, base);
+}
