@@ -4,7 +4,7 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Point3, Vector3};
 
 use super::depth::{self, DepthImage, ImageError, InstanceMask};
 use super::init::{InitDetection, InitError};
@@ -138,7 +138,7 @@ pub enum FrameError {
         source: RleError,
     },
     /// The frame number does not fit the stamp clock.
-    #[error("frame number above {MAX_FRAME}")]
+    #[error("scene or frame number outside the stamp clock (frames 0..={MAX_FRAME})")]
     FrameNumber,
 }
 
@@ -154,10 +154,12 @@ pub struct Detection {
     /// The detector's score.
     pub score: f64,
     /// The mask's pixels with depth, back-projected (metres, camera frame).
-    pub points: Vec<[f32; 3]>,
+    pub points: Vec<Point3<f32>>,
     /// Index into [`Frame::ground_truth`] of the instance this detection found, or
     /// `None` for a false positive.
     pub ground_truth: Option<usize>,
+    /// The mask IoU with that instance (0 for a false positive).
+    pub overlap: f64,
 }
 
 impl Detection {
@@ -194,6 +196,8 @@ impl GroundTruth {
 pub struct Frame {
     /// Which frame.
     pub key: FrameKey,
+    /// The header stamp of its messages, (sec, nanosec): [`FrameKey::stamp`].
+    pub stamp: (i32, u32),
     /// The intrinsics and the image size.
     pub camera: Camera,
     /// The initial detections, in the initial-pose file's order.
@@ -246,9 +250,7 @@ pub fn load_frame(
     init: Vec<InitDetection>,
     intrinsics: [f64; 4],
 ) -> Result<Frame, FrameError> {
-    if key.stamp().is_none() {
-        return Err(FrameError::FrameNumber);
-    }
+    let stamp = key.stamp().ok_or(FrameError::FrameNumber)?;
     let depth = depth::read_depth(&paths.depth)?;
     let mask = depth::read_mask(&paths.mask)?;
     if (mask.width, mask.height) != (depth.width, depth.height) {
@@ -304,7 +306,7 @@ pub fn load_frame(
             .decode_for(depth.width, depth.height)
             .map_err(|source| FrameError::Rle { index: k, source })?;
         let points = back_project(&seg.pixels, &depth, &camera);
-        let ground_truth = pair(d.obj_id, &seg.pixels, &mask, &instance_areas, &ground_truth);
+        let paired = pair(d.obj_id, &seg.pixels, &mask, &instance_areas, &ground_truth);
         let p = &d.pose_est;
         detections.push(Detection {
             id: key.detection_id(k),
@@ -316,10 +318,11 @@ pub fn load_frame(
             },
             score: d.score,
             points,
-            ground_truth,
+            ground_truth: paired.map(|p| p.0),
+            overlap: paired.map_or(0.0, |p| p.1),
         });
     }
-    Ok(Frame { key, camera, detections, ground_truth, meta_absent })
+    Ok(Frame { key, stamp, camera, detections, ground_truth, meta_absent })
 }
 
 fn ground_truth_of(l: LabelInstance) -> GroundTruth {
@@ -341,7 +344,7 @@ fn instance_areas(mask: &InstanceMask) -> [usize; 256] {
     a
 }
 
-/// The ground-truth instance of the detection's class whose mask overlaps the
+/// The ground-truth instance (and the IoU) of the detection's class whose mask overlaps the
 /// detection's mask best, if that IoU reaches [`PAIRING_IOU`]. Instance masks are
 /// disjoint, so at most one instance can pass the threshold.
 fn pair(
@@ -350,7 +353,7 @@ fn pair(
     mask: &InstanceMask,
     areas: &[usize; 256],
     gt: &[GroundTruth],
-) -> Option<usize> {
+) -> Option<(usize, f64)> {
     let mut inter = [0usize; 256];
     let mut seg_area = 0usize;
     for (&s, &id) in seg.iter().zip(&mask.ids) {
@@ -369,12 +372,11 @@ fn pair(
             (iou >= PAIRING_IOU).then_some((i, iou))
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
-        .map(|(i, _)| i)
 }
 
 /// The mask's pixels with a depth reading, in row-major pixel order, back-projected
 /// through pixel indices: x = (u − cx)·z/fx, y = (v − cy)·z/fy, z = depth/1000.
-fn back_project(seg: &[bool], depth: &DepthImage, cam: &Camera) -> Vec<[f32; 3]> {
+fn back_project(seg: &[bool], depth: &DepthImage, cam: &Camera) -> Vec<Point3<f32>> {
     let w = depth.width as usize;
     seg.iter()
         .zip(&depth.mm)
@@ -383,7 +385,7 @@ fn back_project(seg: &[bool], depth: &DepthImage, cam: &Camera) -> Vec<[f32; 3]>
         .map(|(i, (_, &d))| {
             let (u, v) = ((i % w) as f64, (i / w) as f64);
             let z = f64::from(d) / 1000.0;
-            [((u - cam.cx) * z / cam.fx) as f32, ((v - cam.cy) * z / cam.fy) as f32, z as f32]
+            Point3::new(((u - cam.cx) * z / cam.fx) as f32, ((v - cam.cy) * z / cam.fy) as f32, z as f32)
         })
         .collect()
 }
@@ -412,6 +414,6 @@ mod tests {
         let cam = Camera { fx: 2.0, fy: 4.0, cx: 1.0, cy: 0.5, width: 3, height: 2 };
         let seg = vec![true, true, false, false, true, true];
         let p = back_project(&seg, &depth, &cam);
-        assert_eq!(p, vec![[0.0, -0.125, 1.0], [1.0, 0.25, 2.0]]);
+        assert_eq!(p, vec![Point3::new(0.0, -0.125, 1.0), Point3::new(1.0, 0.25, 2.0)]);
     }
 }
