@@ -10,7 +10,8 @@ use georef::msgs::georef_msgs::ObjectCloudArray;
 use georef::msgs::pointcloud::decode_xyz;
 use georef::msgs::sensor_msgs::CameraInfo;
 use georef::msgs::vision_msgs::Detection3DArray;
-use georef::real275::bag::{write_bag, CAMERA_INFO_TOPIC, DETECTIONS_TOPIC, GROUND_TRUTH_TOPIC, OBJECT_CLOUDS_TOPIC};
+use georef::frame::{TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
+use georef::real275::bag::write_bag;
 use georef::real275::dataset::Options;
 
 const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/real275_mini");
@@ -35,16 +36,16 @@ fn bag_holds_every_frame_in_the_replay_layout() {
         let m = m.unwrap();
         per_topic.entry(m.topic().to_string()).or_default().push(m.log_time());
         match m.topic() {
-            t if t == CAMERA_INFO_TOPIC => {
+            t if t == TOPIC_CAMERA_INFO => {
                 let c = m.decode::<CameraInfo>().unwrap().camera().unwrap();
                 assert_eq!((c.fx, c.fy, c.cx, c.cy), (591.0125, 590.16775, 322.525, 244.11084));
             }
-            t if t == OBJECT_CLOUDS_TOPIC => {
+            t if t == TOPIC_OBJECT_CLOUDS => {
                 for c in m.decode::<ObjectCloudArray>().unwrap().clouds {
                     points += decode_xyz(&c.cloud).unwrap().len() as u64;
                 }
             }
-            t if t == DETECTIONS_TOPIC || t == GROUND_TRUTH_TOPIC => {
+            t if t == TOPIC_DETECTIONS || t == TOPIC_GROUND_TRUTH => {
                 m.decode::<Detection3DArray>().unwrap();
             }
             t => panic!("unexpected topic {t}"),

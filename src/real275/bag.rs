@@ -5,19 +5,11 @@ use std::path::Path;
 use super::dataset::{self, ConvertError, Options, Summary};
 use super::messages::frame_messages;
 use crate::bag::{BagError, BagWriter, Qos};
+use crate::frame::{TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::georef_msgs::ObjectCloudArray;
 use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
-
-/// The camera intrinsics topic.
-pub const CAMERA_INFO_TOPIC: &str = "/camera/camera_info";
-/// The per-frame object clouds.
-pub const OBJECT_CLOUDS_TOPIC: &str = "/georef/object_clouds";
-/// The initial estimates.
-pub const DETECTIONS_TOPIC: &str = "/georef/detections";
-/// The ground truth.
-pub const GROUND_TRUTH_TOPIC: &str = "/georef/ground_truth";
 
 /// Converts the selected frames into the bag at `out`, one frame in memory at a time.
 /// Frames that cannot be read are skipped and listed in the summary; a write error
@@ -33,10 +25,10 @@ pub fn write_bag(
     let mut bag = BagWriter::create(out).map_err(ConvertError::Sink)?;
     let qos = Qos::default();
     (|| {
-        bag.add_topic::<CameraInfo>(CAMERA_INFO_TOPIC, &qos)?;
-        bag.add_topic::<ObjectCloudArray>(OBJECT_CLOUDS_TOPIC, &qos)?;
-        bag.add_topic::<Detection3DArray>(DETECTIONS_TOPIC, &qos)?;
-        bag.add_topic::<Detection3DArray>(GROUND_TRUTH_TOPIC, &qos)
+        bag.add_topic::<CameraInfo>(TOPIC_CAMERA_INFO, &qos)?;
+        bag.add_topic::<ObjectCloudArray>(TOPIC_OBJECT_CLOUDS, &qos)?;
+        bag.add_topic::<Detection3DArray>(TOPIC_DETECTIONS, &qos)?;
+        bag.add_topic::<Detection3DArray>(TOPIC_GROUND_TRUTH, &qos)
     })()
     .map_err(ConvertError::Sink)?;
     let summary = dataset::convert(
@@ -44,10 +36,10 @@ pub fn write_bag(
         |frame| {
             let m = frame_messages(frame);
             let t = log_time(m.camera_info.header.stamp);
-            bag.write(CAMERA_INFO_TOPIC, t, &m.camera_info)?;
-            bag.write(OBJECT_CLOUDS_TOPIC, t, &m.clouds)?;
-            bag.write(DETECTIONS_TOPIC, t, &m.detections)?;
-            bag.write(GROUND_TRUTH_TOPIC, t, &m.ground_truth)
+            bag.write(TOPIC_CAMERA_INFO, t, &m.camera_info)?;
+            bag.write(TOPIC_OBJECT_CLOUDS, t, &m.clouds)?;
+            bag.write(TOPIC_DETECTIONS, t, &m.detections)?;
+            bag.write(TOPIC_GROUND_TRUTH, t, &m.ground_truth)
         },
         progress,
     )?;
