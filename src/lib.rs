@@ -14,6 +14,7 @@ pub mod icp;
 pub mod model;
 pub mod msgs;
 pub mod priors;
+pub mod real275;
 pub mod refine;
 pub mod replay;
 pub mod status;
