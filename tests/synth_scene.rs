@@ -18,7 +18,7 @@ fn library() -> &'static ModelLibrary {
 
 /// Distance from `x` (camera frame) to the nearest posed model point, and that point's index.
 fn nearest_model_point(m: &ObjectModel, r: &Matrix3<f64>, t: &Vector3<f64>, x: &Point3<f32>) -> (f64, usize) {
-    m.points
+    m.surfels.points
         .iter()
         .enumerate()
         .map(|(i, p)| ((r * p.cast::<f64>() + t - x.coords.cast::<f64>()).norm(), i))
@@ -34,7 +34,7 @@ fn the_library_holds_18_train_and_18_test_instances_at_metric_size() {
     for m in lib.models() {
         // size_m is the box 2·max|p| of the metric points, to a millimetre.
         for a in 0..3 {
-            let ext = 2.0 * m.points.iter().map(|p| p[a].abs()).fold(0.0f32, f32::max) as f64;
+            let ext = 2.0 * m.surfels.points.iter().map(|p| p[a].abs()).fold(0.0f32, f32::max) as f64;
             assert!((ext / m.size[a] - 1.0).abs() < 0.02, "{} axis {a}: {ext} vs {}", m.name, m.size[a]);
         }
         assert_eq!(m.handle.iter().any(|&h| h), m.category == Category::Mug, "{}", m.name);
@@ -96,14 +96,14 @@ fn a_noise_free_cloud_lies_on_the_posed_model_surface() {
         assert!(f.objects.iter().all(|o| o.initial == o.gt));
         for o in &f.objects {
             let m = lib.get(&o.instance).unwrap();
-            let r_max = m.spacing.iter().cloned().fold(0.0f32, f32::max) as f64;
+            let r_max = m.surfels.spacing.iter().cloned().fold(0.0f32, f32::max) as f64;
             let mut off_plane = Vec::new();
             for x in &o.points {
                 let (d, j) = nearest_model_point(m, &o.gt.rotation, &o.gt.translation, x);
                 // On a disc of radius r around a model point (plus the depth blending).
-                assert!(d <= r_max + 0.004 + 1e-4, "{}: a point {d} m from the model", o.instance);
-                let n = o.gt.rotation * m.normals[j].cast::<f64>();
-                let p = o.gt.rotation * m.points[j].cast::<f64>() + o.gt.translation;
+                assert!(d <= r_max * 1.15 + 1e-4, "{}: a point {d} m from the model", o.instance);
+                let n = o.gt.rotation * m.surfels.normals[j].cast::<f64>();
+                let p = o.gt.rotation * m.surfels.points[j].cast::<f64>() + o.gt.translation;
                 off_plane.push(n.dot(&(x.coords.cast::<f64>() - p)).abs());
             }
             off_plane.sort_by(f64::total_cmp);

@@ -23,7 +23,8 @@ use crate::refine::sampling::ball_sample;
 use crate::refine::update::{sanitize_rotation, size_is_valid};
 use crate::refine::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::status::StatusCode;
-use crate::synth::surface;
+use crate::synth::render::{self, Placed};
+use crate::synth::surface::{self, Surfels};
 use nalgebra::{Matrix3, Point3, Rotation3, SMatrix, SVector, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -47,8 +48,18 @@ pub struct IcpConfig {
     pub kernel_min_m: f64,
     /// The kernel scale shrinks by this factor per iteration.
     pub kernel_decay: f64,
-    /// Weight of the point-to-point residuals next to the point-to-plane one.
+    /// Weight of the point-to-point residuals next to the point-to-plane one, at the
+    /// first iteration; it falls linearly to `point_to_point_final` at the last.
+    /// Point-to-point pulls hard from far away; point-to-plane is the precise end game
+    /// (a rendered or measured surface lies between the prior's samples, not on them).
     pub point_to_point: f64,
+    /// Weight of the point-to-point residuals at the last iteration.
+    pub point_to_point_final: f64,
+    /// Match observed points only to the prior points visible from the camera at the
+    /// current estimate (a z-buffer of the posed prior's surfels, as projective ICP
+    /// does): otherwise a thin wall's far side, or the back of the object, attracts
+    /// the observed front.
+    pub visibility: bool,
     /// Levenberg-Marquardt damping added to the normal equations' diagonal.
     pub damping: f64,
 }
@@ -59,11 +70,13 @@ impl Default for IcpConfig {
             points: 512,
             iterations_per_step: 10,
             estimate_scale: true,
-            scale_prior: 0.05,
-            kernel_start: 0.15,
-            kernel_min_m: 0.005,
-            kernel_decay: 0.9,
-            point_to_point: 0.1,
+            scale_prior: 0.001,
+            kernel_start: 0.3,
+            kernel_min_m: 0.01,
+            kernel_decay: 0.95,
+            point_to_point: 1.0,
+            point_to_point_final: 0.05,
+            visibility: true,
             damping: 1e-6,
         }
     }
@@ -108,7 +121,13 @@ impl IcpRefiner {
         &self.config
     }
 
-    fn refine_one(&self, det: &Detection, options: &RefineOptions, seed: u64) -> Result<Refinement, RefineError> {
+    fn refine_one(
+        &self,
+        camera: &Camera,
+        det: &Detection,
+        options: &RefineOptions,
+        seed: u64,
+    ) -> Result<Refinement, RefineError> {
         let fail = |code, reason: String| RefineError { id: det.id.clone(), code, reason };
         let category: Category = det
             .class
@@ -146,9 +165,27 @@ impl IcpRefiner {
         let log_s0 = state.log_size;
         let mut kernel = (self.config.kernel_start * initial.size.norm()).max(self.config.kernel_min_m);
         let mut trajectory = vec![initial];
+        if self.config.visibility
+            && !(camera.fx.is_finite() && camera.fy.is_finite() && camera.fx > 0.0 && camera.fy > 0.0)
+        {
+            return Err(fail(
+                StatusCode::NoCameraInfo,
+                format!("unusable focal lengths fx = {}, fy = {}", camera.fx, camera.fy),
+            ));
+        }
+        // The prior's discs at the initial size; later sizes only move the centres.
+        let surfels = self.config.visibility.then(|| {
+            Surfels::from_points(prior.points.iter().map(|p| p.component_mul(&initial.size).cast::<f32>()).collect())
+        });
+        let total = (options.iterations * self.config.iterations_per_step).max(2) as f64 - 1.0;
+        let mut k = 0usize;
         for _ in 0..options.iterations {
             for _ in 0..self.config.iterations_per_step {
-                state = self.step(prior, &observed, &state, &log_s0, kernel);
+                let a = k as f64 / total;
+                let pp = self.config.point_to_point * (1.0 - a) + self.config.point_to_point_final * a;
+                let visible = surfels.as_ref().map(|s| visible_points(camera, s, prior, &state));
+                state = self.step(prior, &observed, visible.as_deref(), &state, &log_s0, kernel, pp);
+                k += 1;
                 kernel = (kernel * self.config.kernel_decay).max(self.config.kernel_min_m);
             }
             let pose = state.estimate();
@@ -161,7 +198,16 @@ impl IcpRefiner {
     }
 
     /// One ICP iteration: correspondences, robust weights, one damped Gauss-Newton step.
-    fn step(&self, prior: &Prior, observed: &[Vector3<f64>], st: &State, log_s0: &Vector3<f64>, kernel: f64) -> State {
+    fn step(
+        &self,
+        prior: &Prior,
+        observed: &[Vector3<f64>],
+        visible: Option<&[usize]>,
+        st: &State,
+        log_s0: &Vector3<f64>,
+        kernel: f64,
+        point_to_point: f64,
+    ) -> State {
         let size = st.log_size.map(f64::exp);
         let r = st.rotation;
         let model: Vec<Vector3<f64>> = prior.points.iter().map(|p| r * p.component_mul(&size) + st.translation).collect();
@@ -179,7 +225,10 @@ impl IcpRefiner {
             g += w * res * jac;
         };
         for o in observed {
-            let (j, d2) = nearest(&model, o);
+            let (j, d2) = match visible {
+                Some(idx) => nearest_among(&model, idx, o),
+                None => nearest(&model, o),
+            };
             let e = model[j] - o;
             // Geman-McClure weight of the point distance.
             let w = k2 * k2 / ((k2 + d2) * (k2 + d2));
@@ -192,10 +241,10 @@ impl IcpRefiner {
                 SVector::<f64, 9>::from_iterator(rot.iter().chain(dir.iter()).chain(sc.iter()).copied())
             };
             add(jac_row(&n), n.dot(&e), w);
-            if self.config.point_to_point > 0.0 {
+            if point_to_point > 0.0 {
                 for axis in 0..3 {
                     let dir = Vector3::ith(axis, 1.0);
-                    add(jac_row(&dir), e[axis], w * self.config.point_to_point);
+                    add(jac_row(&dir), e[axis], w * point_to_point);
                 }
             }
         }
@@ -259,6 +308,47 @@ fn nearest(model: &[Vector3<f64>], o: &Vector3<f64>) -> (usize, f64) {
     best
 }
 
+/// Fewer visible prior points than this (a degenerate or off-image estimate): match
+/// against all of them.
+const MIN_VISIBLE: usize = 20;
+
+/// The prior points that win a pixel of the z-buffer at the current estimate.
+fn visible_points(camera: &Camera, base: &Surfels, prior: &Prior, st: &State) -> Vec<usize> {
+    let size = st.log_size.map(f64::exp);
+    let moved = Surfels {
+        points: prior.points.iter().map(|p| p.component_mul(&size).cast::<f32>()).collect(),
+        ..base.clone()
+    };
+    let placed = Placed { surfels: &moved, rotation: st.rotation, translation: st.translation };
+    let all = || (0..prior.points.len()).collect();
+    let Some(viewport) = render::object_viewport(camera, &placed, 1.0) else { return all() };
+    let r = render::render_front(camera, viewport, &[placed], 1.0);
+    let mut seen = vec![false; prior.points.len()];
+    for l in &r.label {
+        if let Some((_, j)) = render::split_label(*l) {
+            seen[j] = true;
+        }
+    }
+    let idx: Vec<usize> = (0..seen.len()).filter(|&j| seen[j]).collect();
+    if idx.len() < MIN_VISIBLE {
+        all()
+    } else {
+        idx
+    }
+}
+
+/// [`nearest`] among the model points listed in `idx` (not empty).
+fn nearest_among(model: &[Vector3<f64>], idx: &[usize], o: &Vector3<f64>) -> (usize, f64) {
+    let mut best = (idx[0], f64::INFINITY);
+    for &j in idx {
+        let d = (model[j] - o).norm_squared();
+        if d < best.1 {
+            best = (j, d);
+        }
+    }
+    best
+}
+
 impl PoseRefiner for IcpRefiner {
     fn name(&self) -> &str {
         "icp"
@@ -266,7 +356,7 @@ impl PoseRefiner for IcpRefiner {
 
     fn refine_batch(
         &self,
-        _camera: &Camera,
+        camera: &Camera,
         detections: &[Detection],
         options: &RefineOptions,
     ) -> Vec<Result<Refinement, RefineError>> {
@@ -274,7 +364,7 @@ impl PoseRefiner for IcpRefiner {
         detections
             .par_iter()
             .enumerate()
-            .map(|(i, d)| self.refine_one(d, options, detection_seed(options.seed, i, &d.id)))
+            .map(|(i, d)| self.refine_one(camera, d, options, detection_seed(options.seed, i, &d.id)))
             .collect()
     }
 }

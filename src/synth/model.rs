@@ -9,7 +9,7 @@
 
 use crate::geometry::ply::{self, PlyError};
 use crate::geometry::Category;
-use crate::synth::surface;
+use crate::synth::surface::Surfels;
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
 use std::fmt;
@@ -121,12 +121,8 @@ pub struct ObjectModel {
     pub split: Split,
     /// The tight box extent (metres), the ground-truth size.
     pub size: Vector3<f64>,
-    /// Surface points in the object frame, metres.
-    pub points: Vec<Vector3<f32>>,
-    /// Unit normals of the points (unoriented).
-    pub normals: Vec<Vector3<f32>>,
-    /// Local point spacing (metres): the splat radius is a multiple of it.
-    pub spacing: Vec<f32>,
+    /// The surface points in the object frame (metres), prepared for splatting.
+    pub surfels: Surfels,
     /// For mugs, which points belong to the handle (empty for other categories).
     pub handle: Vec<bool>,
 }
@@ -159,7 +155,6 @@ impl ObjectModel {
         }
         let scale = diagonal_m as f32;
         let points: Vec<Vector3<f32>> = normalized.iter().map(|p| p * scale).collect();
-        let s = surface::estimate(&points);
         let handle = if category == Category::Mug {
             let radius = points.iter().map(|p| p.z.abs()).fold(0.0f32, f32::max);
             points.iter().map(|p| p.x > radius * (1.0 + HANDLE_MARGIN)).collect()
@@ -171,9 +166,7 @@ impl ObjectModel {
             category,
             split,
             size: size_m,
-            points,
-            normals: s.normals,
-            spacing: s.spacing,
+            surfels: Surfels::from_points(points),
             handle,
         })
     }
@@ -181,12 +174,12 @@ impl ObjectModel {
     /// The lowest point's y (metres): resting upright, the origin is this far above
     /// the table.
     pub fn bottom_y(&self) -> f32 {
-        self.points.iter().map(|p| p.y).fold(f32::INFINITY, f32::min)
+        self.surfels.points.iter().map(|p| p.y).fold(f32::INFINITY, f32::min)
     }
 
     /// The largest distance of a point from the y axis (metres): the footprint radius.
     pub fn footprint_radius(&self) -> f32 {
-        self.points.iter().map(|p| (p.x * p.x + p.z * p.z).sqrt()).fold(0.0, f32::max)
+        self.surfels.points.iter().map(|p| (p.x * p.x + p.z * p.z).sqrt()).fold(0.0, f32::max)
     }
 }
 

@@ -8,9 +8,12 @@
 //! disc's plane exactly, so depth varies across a disc like on the real surface
 //! (no constant-depth blobs), and a disc seen edge-on covers only a sliver. The discs
 //! are two-sided: thin parts (a mug's wall, a laptop's screen) are seen from both sides.
+//! Discs of points on the border of an open surface are cut by a line just outside
+//! their centre, so that silhouettes do not overhang the real edge by a disc radius
+//! (which would inflate every object's apparent size).
 
 use crate::geometry::Camera;
-use crate::synth::model::ObjectModel;
+use crate::synth::surface::Surfels;
 use nalgebra::{Matrix3, Vector3};
 
 /// No surface at this pixel.
@@ -30,11 +33,11 @@ pub fn split_label(label: u32) -> Option<(usize, usize)> {
     (label < LABEL_TABLE).then(|| ((label >> 16) as usize, (label & 0xffff) as usize))
 }
 
-/// An object placed in the camera frame.
+/// A surfel set placed in the camera frame.
 #[derive(Debug, Clone, Copy)]
 pub struct Placed<'a> {
-    /// Its model.
-    pub model: &'a ObjectModel,
+    /// Its discs, in its own frame.
+    pub surfels: &'a Surfels,
     /// Object axes in the camera frame (columns).
     pub rotation: Matrix3<f64>,
     /// The object origin in the camera frame (metres).
@@ -82,15 +85,20 @@ pub struct Render {
     pub label: Vec<u32>,
 }
 
-/// Discs whose depth at a pixel is within this (metres) of the front-most one are
-/// blended into that pixel's depth.
-pub const BLEND_M: f32 = 0.004;
+/// Discs of the same object whose depth at a pixel is within this fraction of the
+/// front disc's radius are blended into that pixel's depth: enough to cover the steps
+/// between overlapping discs of one surface (about a tenth of a radius), not enough
+/// to mix a thin wall's two sides.
+pub const BLEND_FRACTION: f32 = 0.15;
 
 /// One surfel in the camera frame.
 struct Disc {
     centre: Vector3<f32>,
     normal: Vector3<f32>,
     radius: f32,
+    /// Towards the surface for a border point, else zero: the disc is cut by the
+    /// line `BORDER_CLIP · radius` outside its centre.
+    border: Vector3<f32>,
 }
 
 impl Disc {
@@ -118,6 +126,7 @@ impl Disc {
         }
         let nc = n.dot(&c);
         let r2 = r * r;
+        let clip = BORDER_CLIP * r;
         let w = viewport.width as usize;
         for v in v_lo as usize..=v_hi as usize {
             let dy = ((v as f64 - camera.cy) / camera.fy) as f32;
@@ -132,14 +141,19 @@ impl Disc {
                 if z <= NEAR_M as f32 {
                     continue;
                 }
-                let off = Vector3::new(dx * z - c.x, dy * z - c.y, z - c.z).norm_squared();
-                if off <= r2 {
-                    f(row + (u - viewport.x0 as usize), z, 1.0 - off / r2);
+                let off = Vector3::new(dx * z - c.x, dy * z - c.y, z - c.z);
+                let d2 = off.norm_squared();
+                if d2 <= r2 && off.dot(&self.border) >= -clip {
+                    f(row + (u - viewport.x0 as usize), z, 1.0 - d2 / r2);
                 }
             }
         }
     }
 }
+
+/// A border point's disc reaches this fraction of its radius beyond its centre, away
+/// from the surface (so neighbouring border discs still close the gaps between them).
+pub const BORDER_CLIP: f32 = 0.3;
 
 /// Renders the table (if any) and the objects into `viewport` with a z-buffer.
 ///
@@ -153,6 +167,24 @@ pub fn render(
     objects: &[Placed<'_>],
     splat_scale: f32,
     max_range: f64,
+) -> Render {
+    render_passes(camera, viewport, table, objects, splat_scale, max_range, true)
+}
+
+/// [`render`] without the blending pass: the labels are the same, the depth of an
+/// object pixel is that of its front disc. Half the cost, for visibility only.
+pub fn render_front(camera: &Camera, viewport: Viewport, objects: &[Placed<'_>], splat_scale: f32) -> Render {
+    render_passes(camera, viewport, None, objects, splat_scale, f64::INFINITY, false)
+}
+
+fn render_passes(
+    camera: &Camera,
+    viewport: Viewport,
+    table: Option<&Plane>,
+    objects: &[Placed<'_>],
+    splat_scale: f32,
+    max_range: f64,
+    blend: bool,
 ) -> Render {
     let w = viewport.width as usize;
     let h = viewport.height as usize;
@@ -176,18 +208,36 @@ pub fn render(
         }
     }
     // Pass 1: the front-most surface of every pixel. Pass 2: the depth of a pixel is
-    // the weighted mean of every disc within BLEND_M of that front surface (weight
+    // the weighted mean of every disc of the same object within BLEND_FRACTION of a
+    // radius behind that front surface (weight
     // 1 − (d/r)² by the distance d from the disc's centre), which removes the steps
     // between overlapping flat discs, as surface splatting does.
     let mut sum_w = vec![0.0f32; w * h];
     let mut sum_wz = vec![0.0f32; w * h];
-    for pass in 0..2 {
+    let passes = if blend { 2 } else { 1 };
+    // The blending depth window of each pixel, from its front disc's radius.
+    let mut window = Vec::new();
+    for pass in 0..passes {
+        if pass == 1 {
+            window = label
+                .iter()
+                .map(|&l| match split_label(l) {
+                    Some((o, s)) => BLEND_FRACTION * objects[o].surfels.spacing[s] * splat_scale,
+                    None => -1.0,
+                })
+                .collect();
+        }
         for (oi, obj) in objects.iter().enumerate() {
-            let m = obj.model;
+            let m = obj.surfels;
             let rot = obj.rotation.cast::<f32>();
             let tr = obj.translation.cast::<f32>();
             for (si, ((p, n), s)) in m.points.iter().zip(&m.normals).zip(&m.spacing).enumerate() {
-                let disc = Disc { centre: rot * p + tr, normal: rot * n, radius: s * splat_scale };
+                let disc = Disc {
+                    centre: rot * p + tr,
+                    normal: rot * n,
+                    radius: s * splat_scale,
+                    border: rot * m.border[si],
+                };
                 if pass == 0 {
                     let lab = object_label(oi, si);
                     disc.for_each_pixel(camera, &viewport, |idx, z, _| {
@@ -198,7 +248,8 @@ pub fn render(
                     });
                 } else {
                     disc.for_each_pixel(camera, &viewport, |idx, z, weight| {
-                        if z <= depth[idx] + BLEND_M {
+                        let same_object = split_label(label[idx]).is_some_and(|(o, _)| o == oi);
+                        if same_object && z <= depth[idx] + window[idx] {
                             sum_w[idx] += weight;
                             sum_wz[idx] += weight * z;
                         }
@@ -219,7 +270,7 @@ pub fn render(
 ///
 /// `None` when it lies entirely outside the image or behind the camera.
 pub fn object_viewport(camera: &Camera, placed: &Placed<'_>, splat_scale: f32) -> Option<Viewport> {
-    let m = placed.model;
+    let m = placed.surfels;
     let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for (p, s) in m.points.iter().zip(&m.spacing) {
         let c = placed.rotation * p.cast::<f64>() + placed.translation;

@@ -323,7 +323,7 @@ impl SceneGenerator {
             .filter(|(_, _, t)| in_view(cfg, t))
             .collect();
         let placed: Vec<Placed<'_>> =
-            instances.iter().map(|(m, r, t)| Placed { model: m, rotation: *r, translation: *t }).collect();
+            instances.iter().map(|(m, r, t)| Placed { surfels: &m.surfels, rotation: *r, translation: *t }).collect();
         let up = r_cw * Vector3::z();
         let table = Plane { normal: up, offset: up.dot(&(r_cw * -centre)) };
         let full = Viewport::full(&camera);
@@ -331,18 +331,19 @@ impl SceneGenerator {
         let depth = cfg.sensor.apply(&rendered, &mut rng);
 
         let mut objects = Vec::new();
-        for (oi, p) in placed.iter().enumerate() {
+        for (oi, (p, (model, _, _))) in placed.iter().zip(&instances).enumerate() {
+            let model: &ObjectModel = model;
             let visible = object_pixels(&rendered, oi);
-            let handle_visible = handle_visibility(p.model, &rendered, oi);
+            let handle_visible = handle_visibility(model, &rendered, oi);
             let (points, mask_pixels) = masked_cloud(cfg, &camera, &rendered, &depth, oi, &mut rng);
-            let gt = PoseEstimate { rotation: p.rotation, translation: p.translation, size: p.model.size };
+            let gt = PoseEstimate { rotation: p.rotation, translation: p.translation, size: model.size };
             let initial = cfg.init.sample(&gt, &mut rng);
             if points.len() < cfg.min_points.max(1) || visible < cfg.min_points {
                 continue;
             }
             objects.push(SceneObject {
-                instance: p.model.name.clone(),
-                category: p.model.category,
+                instance: model.name.clone(),
+                category: model.category,
                 gt,
                 handle_visible,
                 points,
@@ -383,7 +384,7 @@ fn handle_visibility(model: &ObjectModel, r: &Render, oi: usize) -> Option<bool>
     if total == 0 {
         return Some(false);
     }
-    let mut seen = vec![false; model.points.len()];
+    let mut seen = vec![false; model.surfels.points.len()];
     for &l in &r.label {
         if let Some((o, s)) = split_label(l) {
             if o == oi {
@@ -481,7 +482,7 @@ pub fn observe<R: Rng + ?Sized>(
     max_points: usize,
     rng: &mut R,
 ) -> Observation {
-    let placed = Placed { model, rotation: *rotation, translation: *translation };
+    let placed = Placed { surfels: &model.surfels, rotation: *rotation, translation: *translation };
     let Some(viewport) = render::object_viewport(camera, &placed, 1.0) else {
         return Observation {
             points: Vec::new(),

@@ -19,6 +19,43 @@ pub struct Surface {
     pub normals: Vec<Vector3<f32>>,
     /// The mean distance of each point to its [`SPACING_NEIGHBOURS`] nearest neighbours.
     pub spacing: Vec<f32>,
+    /// The mean offset of each point's [`NORMAL_NEIGHBOURS`] neighbours, projected on
+    /// its tangent plane: about zero inside a surface, pointing inwards (about half the
+    /// spacing long) on its border.
+    pub inward: Vec<Vector3<f32>>,
+}
+
+/// A point is on a border when its neighbours' mean tangent offset exceeds this
+/// fraction of its spacing (inside a surface it is about 0.1–0.2).
+pub const BORDER_RATIO: f32 = 0.4;
+
+/// A point set prepared for splatting: one disc per point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Surfels {
+    /// Disc centres (metres, in the set's own frame).
+    pub points: Vec<Vector3<f32>>,
+    /// Unit normals (unoriented).
+    pub normals: Vec<Vector3<f32>>,
+    /// Local point spacing (metres): the disc radius is a multiple of it.
+    pub spacing: Vec<f32>,
+    /// For points on the border of an open surface (a laptop's screen edge, a bowl's
+    /// rim), the unit tangent direction towards the surface; zero elsewhere. The
+    /// renderer clips such discs so they do not overhang the border.
+    pub border: Vec<Vector3<f32>>,
+}
+
+impl Surfels {
+    /// Estimates the discs of a point set (O(n²): once per model).
+    pub fn from_points(points: Vec<Vector3<f32>>) -> Surfels {
+        let s = estimate(&points);
+        let border = s
+            .inward
+            .iter()
+            .zip(&s.spacing)
+            .map(|(v, sp)| if v.norm() > BORDER_RATIO * sp { v.normalize() } else { Vector3::zeros() })
+            .collect();
+        Surfels { points, normals: s.normals, spacing: s.spacing, border }
+    }
 }
 
 /// Estimates normals and spacing; a set with fewer than 3 points gets +z normals and
@@ -28,6 +65,7 @@ pub fn estimate(points: &[Vector3<f32>]) -> Surface {
     let k = NORMAL_NEIGHBOURS.min(n.saturating_sub(1));
     let mut normals = Vec::with_capacity(n);
     let mut spacing = Vec::with_capacity(n);
+    let mut inward = Vec::with_capacity(n);
     let mut dist: Vec<(f32, usize)> = Vec::with_capacity(n);
     for (i, p) in points.iter().enumerate() {
         dist.clear();
@@ -35,6 +73,7 @@ pub fn estimate(points: &[Vector3<f32>]) -> Surface {
         if k < 2 {
             normals.push(Vector3::z());
             spacing.push(0.0);
+            inward.push(Vector3::zeros());
             continue;
         }
         dist.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
@@ -56,10 +95,12 @@ pub fn estimate(points: &[Vector3<f32>]) -> Surface {
             .enumerate()
             .min_by(|a, b| a.1.total_cmp(b.1))
             .expect("3 eigenvalues");
-        let nrm = eig.eigenvectors.column(imin).into_owned();
-        normals.push(nrm.normalize().cast::<f32>());
+        let nrm = eig.eigenvectors.column(imin).into_owned().normalize();
+        let off = mean - p.cast::<f64>();
+        inward.push((off - nrm * nrm.dot(&off)).cast::<f32>());
+        normals.push(nrm.cast::<f32>());
     }
-    Surface { normals, spacing }
+    Surface { normals, spacing, inward }
 }
 
 #[cfg(test)]
@@ -74,8 +115,14 @@ mod tests {
         for (i, (n, d)) in s.normals.iter().zip(&s.spacing).enumerate() {
             assert!(n.z.abs() > 0.999, "normal {n:?}");
             let interior = (1..9).contains(&(i % 10)) && (1..9).contains(&(i / 10));
+            let inward = s.inward[i];
+            assert!(inward.z.abs() < 1e-6, "tangent");
             if interior {
                 assert!((*d - 0.01).abs() < 1e-4, "spacing {d} at {i}");
+            }
+            if i % 10 == 0 && (2..8).contains(&(i / 10)) {
+                // Left border: the neighbours lie towards +x.
+                assert!(inward.x > 0.004 && inward.y.abs() < 1e-3, "border {inward:?}");
             }
         }
     }
