@@ -12,12 +12,32 @@ use crate::geometry::PoseEstimate;
 /// How many rotations about the y axis are tried for a y-symmetric object.
 pub const SYMMETRY_STEPS: usize = 20;
 
+/// The turns about y by `2π i / 20`, i = 0..19, computed once.
+static TURNS: std::sync::LazyLock<[Matrix3<f64>; SYMMETRY_STEPS]> =
+    std::sync::LazyLock::new(|| {
+        std::array::from_fn(|i| {
+            let theta = 2.0 * std::f64::consts::PI * i as f64 / SYMMETRY_STEPS as f64;
+            let (s, c) = theta.sin_cos();
+            #[rustfmt::skip]
+        let turn = Matrix3::new(
+            c, 0.0, s,
+            0.0, 1.0, 0.0,
+            -s, 0.0, c,
+        );
+            turn
+        })
+    });
+
 /// The axis-aligned box (min, max corners) in the camera frame around a posed box.
 ///
 /// A box centred on `t` with half-extents `h` along the columns of `r` reaches, along
 /// camera axis k, `Σ_j |r_kj| h_j` from its centre: the same extremes as the eight
 /// corners, without building them.
-fn camera_aabb(r: &Matrix3<f64>, t: &Vector3<f64>, size: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+fn camera_aabb(
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    size: &Vector3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
     let half = r.abs() * (size.abs() * 0.5);
     (t - half, t + half)
 }
@@ -28,7 +48,11 @@ fn aabb_iou(a: &(Vector3<f64>, Vector3<f64>), b: &(Vector3<f64>, Vector3<f64>)) 
     let hi = a.1.inf(&b.1);
     let overlap = hi - lo;
     // The release treats boxes that merely touch (zero overlap) like disjoint ones.
-    let intersection = if overlap.min() < 0.0 { 0.0 } else { overlap.product() };
+    let intersection = if overlap.min() < 0.0 {
+        0.0
+    } else {
+        overlap.product()
+    };
     let union = (a.1 - a.0).product() + (b.1 - b.0).product() - intersection;
     let iou = intersection / union;
     // Degenerate (zero-volume or non-finite) boxes overlap nothing.
@@ -52,15 +76,7 @@ pub fn box_iou(pred: &PoseEstimate, gt: &PoseEstimate, y_symmetric: bool) -> f64
         return aabb_iou(&pred_box, &gt_box);
     }
     let mut best = 0.0f64;
-    for i in 0..SYMMETRY_STEPS {
-        let theta = 2.0 * std::f64::consts::PI * i as f64 / SYMMETRY_STEPS as f64;
-        let (s, c) = theta.sin_cos();
-        #[rustfmt::skip]
-        let turn = Matrix3::new(
-            c, 0.0, s,
-            0.0, 1.0, 0.0,
-            -s, 0.0, c,
-        );
+    for turn in TURNS.iter() {
         let pred_box = camera_aabb(&(pred.rotation * turn), &pred.translation, &pred.size);
         best = best.max(aabb_iou(&pred_box, &gt_box));
     }
@@ -107,7 +123,11 @@ mod tests {
     use nalgebra::Rotation3;
 
     fn pose(rotation: Matrix3<f64>, t: [f64; 3], s: [f64; 3]) -> PoseEstimate {
-        PoseEstimate { rotation, translation: Vector3::from(t), size: Vector3::from(s) }
+        PoseEstimate {
+            rotation,
+            translation: Vector3::from(t),
+            size: Vector3::from(s),
+        }
     }
 
     fn about_y(deg: f64) -> Matrix3<f64> {
@@ -122,7 +142,10 @@ mod tests {
         let corners = p.box_corners();
         for k in 0..3 {
             let min = corners.iter().map(|c| c[k]).fold(f64::INFINITY, f64::min);
-            let max = corners.iter().map(|c| c[k]).fold(f64::NEG_INFINITY, f64::max);
+            let max = corners
+                .iter()
+                .map(|c| c[k])
+                .fold(f64::NEG_INFINITY, f64::max);
             assert!((lo[k] - min).abs() < 1e-12 && (hi[k] - max).abs() < 1e-12);
         }
     }
