@@ -10,4 +10,5 @@ pub mod geometry;
 pub mod model;
 pub mod priors;
 pub mod refine;
+pub mod ros;
 pub mod status;

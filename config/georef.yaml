@@ -1,0 +1,24 @@
+# Parameters of the georef_refiner node (ROS 2 params-file format).
+#   georef node --params config/georef.yaml
+#   ros2 param set /georef_refiner iterations 2      # while it runs
+# A namespaced node (e.g. /robot/georef_refiner) needs the key `/**/georef_refiner:`.
+georef_refiner:
+  ros__parameters:
+    iterations: 4              # 1..10, applies from the next frame
+    model_path: config/models/georef_compact.safetensors
+    num_points: 512            # points per detection given to the network
+    max_batch: 16              # detections per network call
+    queue_depth: 2             # paired frames waiting for the worker
+    frame_policy: latest       # latest | all
+    pair_timeout_ms: 500       # wait for a frame's other messages
+    input_qos: reliable        # sensor_data | reliable | best_effort (restart to change)
+    output_qos: reliable
+    diagnostics_period: 1.0    # seconds
+    seed: 0
+    priors:
+      bottle: config/priors/bottle.ply
+      bowl: config/priors/bowl.ply
+      camera: config/priors/camera.ply
+      can: config/priors/can.ply
+      laptop: config/priors/laptop.ply
+      mug: config/priors/mug.ply
