@@ -7,8 +7,10 @@
 //! ROS layer never sees tensors.
 
 pub mod args;
+pub mod param_server;
 pub mod params;
 pub mod qos;
 pub mod queue;
+pub mod raw;
 pub mod stats;
 pub mod yaml;
