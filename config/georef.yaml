@@ -6,7 +6,7 @@ georef_refiner:
   ros__parameters:
     iterations: 4              # 1..10, applies from the next frame
     model_path: config/models/georef_compact.safetensors
-    num_points: 512            # points per detection given to the network
+    num_points: 256            # must match the network (compact: 256, paper: 512)
     max_batch: 16              # detections per network call
     queue_depth: 2             # paired frames waiting for the worker
     frame_policy: latest       # latest | all

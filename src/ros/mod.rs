@@ -7,6 +7,7 @@
 //! ROS layer never sees tensors.
 
 pub mod args;
+pub mod context;
 pub mod param_server;
 pub mod params;
 pub mod qos;

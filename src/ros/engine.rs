@@ -1,0 +1,84 @@
+//! The refiner the worker runs, and how parameter changes replace its parts.
+//!
+//! The worker takes a read lock per frame; a parameter change takes the write lock
+//! (on a blocking thread, between two frames), so a frame is always refined with one
+//! consistent model and prior set.
+
+use crate::geometry::Category;
+use crate::model::{Config, GeoRef};
+use crate::priors::Priors;
+use crate::refine::GeoRefRefiner;
+use crate::ros::param_server::ParamEffects;
+use crate::ros::params::Settings;
+use candle_core::Device;
+use ros2_client::ParameterValue;
+use std::path::Path;
+use std::sync::{Arc, RwLock};
+
+/// The shared, replaceable refiner.
+pub type SharedRefiner = Arc<RwLock<GeoRefRefiner>>;
+
+/// Loads a network and its config (`<stem>.json` beside the weights).
+pub fn load_model(path: &Path) -> Result<GeoRef, String> {
+    let cfg = Config::load_beside(path).map_err(|e| format!("model config for {}: {e}", path.display()))?;
+    GeoRef::load(&cfg, path, &Device::Cpu).map_err(|e| format!("cannot load model {}: {e:#}", path.display()))
+}
+
+/// Loads every prior of `settings`; any bad file is an error naming it.
+pub fn load_priors(settings: &Settings) -> Result<Priors, String> {
+    let mut priors = Priors::empty();
+    for (category, path) in &settings.priors {
+        priors.set(*category, path).map_err(|e| e.to_string())?;
+    }
+    Ok(priors)
+}
+
+/// Builds the refiner of `settings` (CPU).
+pub fn build(settings: &Settings) -> Result<GeoRefRefiner, String> {
+    let model = load_model(&settings.model_path)?;
+    Ok(GeoRefRefiner::new(model, load_priors(settings)?, Device::Cpu))
+}
+
+/// Applies model and prior parameters to the shared refiner.
+pub struct EngineEffects {
+    /// The refiner the worker uses.
+    pub refiner: SharedRefiner,
+}
+
+impl ParamEffects for EngineEffects {
+    fn apply(&self, name: &str, value: &ParameterValue, _next: &Settings) -> Result<(), String> {
+        let ParameterValue::String(path) = value else {
+            return Ok(()); // numeric parameters are read from the settings per frame
+        };
+        if let Some(cat) = name.strip_prefix("priors.") {
+            let category: Category = cat.parse().map_err(|e| format!("{e}"))?;
+            // Load outside the write lock so the worker is not held up by file I/O.
+            let (mut trial, needed) = {
+                let r = self.refiner.read().unwrap_or_else(|e| e.into_inner());
+                (r.priors().clone(), r.num_points())
+            };
+            trial.set(category, Path::new(path)).map_err(|e| e.to_string())?;
+            let have = trial.get(category).map_or(0, |p| p.len());
+            if have < needed {
+                return Err(format!("{path} has {have} points; the network needs at least {needed}"));
+            }
+            *self.refiner.write().unwrap_or_else(|e| e.into_inner()).priors_mut() = trial;
+            return Ok(());
+        }
+        if name == "model_path" {
+            let model = load_model(Path::new(path))?;
+            let mut r = self.refiner.write().unwrap_or_else(|e| e.into_inner());
+            let current = r.num_points();
+            if model.config().num_points() != current {
+                return Err(format!(
+                    "{} takes {} points but the running network takes {current}; restart the node to change num_points",
+                    path,
+                    model.config().num_points()
+                ));
+            }
+            let priors = std::mem::replace(r.priors_mut(), Priors::empty());
+            *r = GeoRefRefiner::new(model, priors, Device::Cpu);
+        }
+        Ok(())
+    }
+}
