@@ -8,6 +8,7 @@
 
 pub mod args;
 pub mod context;
+pub mod engine;
 pub mod param_server;
 pub mod params;
 pub mod qos;
