@@ -143,26 +143,29 @@ impl ParamServer {
         loop {
             tokio::select! {
                 r = self.get.async_receive_request() => if let Ok((id, req)) = r {
-                    let t = params.table();
-                    let values = req.names.iter().map(|n| t.get(n).cloned().unwrap_or(ParameterValue::NotSet).into()).collect();
-                    drop(t);
+                    let values = {
+                        let t = params.table();
+                        req.names.iter().map(|n| t.get(n).cloned().unwrap_or(ParameterValue::NotSet).into()).collect()
+                    };
                     self.respond(&self.get, id, GetParametersResponse { values }).await;
                 },
                 r = self.types.async_receive_request() => if let Ok((id, req)) = r {
-                    let t = params.table();
-                    let values = req.names.iter().map(|n| t.type_code(n)).collect();
-                    drop(t);
+                    let values = {
+                        let t = params.table();
+                        req.names.iter().map(|n| t.type_code(n)).collect()
+                    };
                     self.respond(&self.types, id, GetParameterTypesResponse { values }).await;
                 },
                 r = self.list.async_receive_request() => if let Ok((id, req)) = r {
-                    let names = params.table().names();
+                    let names = { params.table().names() };
                     let result = list(&names, &req.prefixes, req.depth);
                     self.respond(&self.list, id, ListParametersResponse { result }).await;
                 },
                 r = self.describe.async_receive_request() => if let Ok((id, req)) = r {
-                    let t = params.table();
-                    let values = req.names.iter().map(|n| t.describe(n)).collect();
-                    drop(t);
+                    let values = {
+                        let t = params.table();
+                        req.names.iter().map(|n| t.describe(n)).collect()
+                    };
                     self.respond(&self.describe, id, DescribeParametersResponse { values }).await;
                 },
                 r = self.set.async_receive_request() => if let Ok((id, req)) = r {

@@ -78,12 +78,9 @@ impl Stats {
         self.with(|i| i.snap.frames_paired += 1);
     }
 
-    /// A frame was dropped with `detections` detections.
-    pub fn frame_dropped(&self, detections: usize) {
-        self.with(|i| {
-            i.snap.frames_dropped += 1;
-            *i.snap.failures.entry(StatusCode::Dropped.name()).or_default() += detections as u64;
-        });
+    /// A frame was dropped (its detections are counted by [`Stats::outcome`]).
+    pub fn frame_dropped(&self) {
+        self.with(|i| i.snap.frames_dropped += 1);
     }
 
     /// A partial frame timed out.
@@ -202,7 +199,10 @@ mod tests {
         }
         s.outcome(StatusCode::Ok);
         s.outcome(StatusCode::UnknownClass);
-        s.frame_dropped(3);
+        s.frame_dropped();
+        for _ in 0..3 {
+            s.outcome(StatusCode::Dropped);
+        }
         let snap = s.snapshot();
         assert_eq!(snap.frames_done as usize, LATENCY_WINDOW + 10);
         // The first ten (slow) samples have left the window.

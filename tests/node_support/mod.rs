@@ -105,3 +105,17 @@ pub fn wait_for_log(log: &Path, needle: &str, limit: Duration) -> bool {
     }
     false
 }
+
+/// Writes random compact GeoReF weights (and the config JSON beside them) into `dir`:
+/// the node and replay give the same results with any weights, so tests need no
+/// trained model.
+pub fn random_model(dir: &Path) -> PathBuf {
+    use georef::model::{Config, GeoRef};
+    let cfg = Config::compact();
+    let path = dir.join("random_compact.safetensors");
+    let varmap = candle_nn::VarMap::new();
+    GeoRef::from_varmap(&cfg, &varmap, &candle_core::Device::Cpu).expect("random network");
+    varmap.save(&path).expect("saving random weights");
+    cfg.save(&Config::path_beside(&path)).expect("saving the config");
+    path
+}

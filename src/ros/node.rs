@@ -1,0 +1,439 @@
+//! The `georef_refiner` node: subscriptions, intake and pairing, worker, publishers,
+//! diagnostics and shutdown.
+//!
+//! Threads: a tokio runtime runs the DDS-facing tasks (the three input streams and the
+//! pairing, the parameter services, diagnostics, ros2-client's spinner); one dedicated
+//! worker thread runs the refiner. They meet only at the bounded [`FrameQueue`], so a
+//! slow network can never stall DDS.
+
+use crate::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use crate::msgs::georef_msgs::{ObjectCloudArray, RefinementStatus};
+use crate::msgs::sensor_msgs::CameraInfo;
+use crate::msgs::std_msgs::Header;
+use crate::msgs::vision_msgs::Detection3DArray;
+use crate::msgs::visualization_msgs::MarkerArray;
+use crate::msgs::RosMessage;
+use crate::refine::{PoseRefiner, RefineOptions};
+use crate::ros::args::{resolve_topic, RosArgs};
+use crate::ros::context::DdsEnv;
+use crate::ros::engine::{self, EngineEffects, SharedRefiner};
+use crate::ros::param_server::{ParamServer, SharedParams};
+use crate::ros::pairing::{self, Expired, Frame, FramePairer, PairingLimits};
+use crate::ros::params::{FramePolicy, ParamTable, Settings};
+use crate::ros::queue::FrameQueue;
+use crate::ros::stats::Stats;
+use crate::ros::yaml;
+use anyhow::Context as _;
+use futures::StreamExt;
+use ros2_client::{MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile};
+use std::path::PathBuf;
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+/// The node's default name.
+pub const NODE_NAME: &str = "georef_refiner";
+
+/// The topics, as the node names them before namespace and remapping. Relative, so
+/// that a namespace applies; in the root namespace they are the bag layout's topics.
+pub mod topic {
+    /// Camera intrinsics (sensor_msgs/CameraInfo).
+    pub const CAMERA_INFO: &str = "camera/camera_info";
+    /// Segmented object clouds (georef_msgs/ObjectCloudArray).
+    pub const OBJECT_CLOUDS: &str = "georef/object_clouds";
+    /// Initial detections (vision_msgs/Detection3DArray).
+    pub const DETECTIONS: &str = "georef/detections";
+    /// Refined detections (vision_msgs/Detection3DArray).
+    pub const REFINED: &str = "georef/refined";
+    /// One georef_msgs/RefinementStatus per detection.
+    pub const STATUS: &str = "georef/status";
+    /// Refined boxes (visualization_msgs/MarkerArray).
+    pub const MARKERS: &str = "georef/markers";
+    /// diagnostic_msgs/DiagnosticArray, absolute as every ROS node's.
+    pub const DIAGNOSTICS: &str = "/diagnostics";
+}
+
+/// How the node was started.
+#[derive(Debug, Clone, Default)]
+pub struct NodeSetup {
+    /// A params file (`--params`), loaded before `--params-file` files and `-p` overrides.
+    pub params_file: Option<PathBuf>,
+    /// Remapping, namespace, node name and parameter overrides.
+    pub ros_args: RosArgs,
+}
+
+/// The fully resolved topic names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicNames {
+    /// Input: camera_info.
+    pub camera_info: String,
+    /// Input: object clouds.
+    pub object_clouds: String,
+    /// Input: detections.
+    pub detections: String,
+    /// Output: refined detections.
+    pub refined: String,
+    /// Output: statuses.
+    pub status: String,
+    /// Output: markers.
+    pub markers: String,
+    /// Output: diagnostics.
+    pub diagnostics: String,
+}
+
+impl TopicNames {
+    /// Resolves every topic against namespace, node name and remaps.
+    pub fn resolve(namespace: &str, node: &str, remaps: &[(String, String)]) -> TopicNames {
+        let r = |n: &str| resolve_topic(n, namespace, node, remaps);
+        TopicNames {
+            camera_info: r(topic::CAMERA_INFO),
+            object_clouds: r(topic::OBJECT_CLOUDS),
+            detections: r(topic::DETECTIONS),
+            refined: r(topic::REFINED),
+            status: r(topic::STATUS),
+            markers: r(topic::MARKERS),
+            diagnostics: r(topic::DIAGNOSTICS),
+        }
+    }
+}
+
+/// Builds the parameter table of a setup: defaults, then files, then `-p` overrides.
+pub fn parameters(setup: &NodeSetup, fq_name: &str) -> anyhow::Result<ParamTable> {
+    let mut table = ParamTable::new();
+    let files = setup.params_file.iter().chain(&setup.ros_args.params_files);
+    for file in files {
+        table.apply_file(file, fq_name).map_err(anyhow::Error::msg).context("loading the params file")?;
+    }
+    for (name, text) in &setup.ros_args.params {
+        let value = yaml::parse_value(text).map_err(|e| anyhow::anyhow!("-p {name}:={text}: {e}"))?;
+        table.set_initial(name, value).map_err(|e| anyhow::anyhow!("-p {name}:={text}: {e}"))?;
+    }
+    Ok(table)
+}
+
+/// The node's publishers, shared by the intake (timeouts) and the worker.
+struct Outputs {
+    refined: Publisher<Detection3DArray>,
+    status: Publisher<RefinementStatus>,
+    markers: Publisher<MarkerArray>,
+}
+
+impl Outputs {
+    fn statuses(&self, statuses: Vec<RefinementStatus>, stats: &Stats) {
+        for s in statuses {
+            stats.outcome(s.status_code().unwrap_or(crate::status::StatusCode::Internal));
+            if let Err(e) = self.status.publish(s) {
+                tracing::warn!("cannot publish a status: {e:?}");
+            }
+        }
+    }
+}
+
+fn make_topic<M: RosMessage>(node: &Node, name: &str, qos: &QosProfile) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
+    let def = M::DEFINITION;
+    let ros_name = Name::parse(name).map_err(|e| anyhow::anyhow!("topic name {name:?}: {e:?}"))?;
+    node.create_topic(&ros_name, MessageTypeName::new(def.package, def.name), qos)
+        .with_context(|| format!("creating topic {name}"))
+}
+
+/// Runs the node until SIGINT or SIGTERM.
+pub fn run(setup: NodeSetup) -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("georef-dds")
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(run_async(setup))?;
+    // The worker may still be inside a long batch; do not wait for it at exit.
+    runtime.shutdown_timeout(Duration::from_millis(100));
+    Ok(())
+}
+
+async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
+    let name = setup.ros_args.node_name.clone().unwrap_or_else(|| NODE_NAME.to_string());
+    let namespace = setup.ros_args.namespace.clone().unwrap_or_else(|| "/".to_string());
+    let node_name = NodeName::new(&namespace, &name).map_err(|e| anyhow::anyhow!("node name {namespace}/{name}: {e:?}"))?;
+    let fq_name = node_name.fully_qualified_name();
+    let mut table = parameters(&setup, &fq_name)?;
+    let settings = table.settings();
+
+    let refiner = tokio::task::spawn_blocking({
+        let s = settings.clone();
+        move || engine::build(&s)
+    })
+    .await?
+    .map_err(anyhow::Error::msg)
+    .context("loading the refiner")?;
+    if refiner.num_points() != settings.num_points {
+        anyhow::bail!(
+            "num_points = {} but {} takes {} points; set num_points to {}",
+            settings.num_points,
+            settings.model_path.display(),
+            refiner.num_points(),
+            refiner.num_points()
+        );
+    }
+    table.set_initial("num_points", ParameterValue::Integer(refiner.num_points() as i64)).map_err(anyhow::Error::msg)?;
+    let refiner: SharedRefiner = Arc::new(RwLock::new(refiner));
+    let params = SharedParams::new(table);
+
+    let env = DdsEnv::from_env()?;
+    let context = env.context()?;
+    let mut node = context
+        .new_node(node_name, NodeOptions::new().enable_rosout(true).start_parameter_services(false))
+        .context("creating the ROS 2 node")?;
+    let topics = TopicNames::resolve(&namespace, &name, &setup.ros_args.remaps);
+    tracing::info!(
+        "node {fq_name} on domain {} ({:?}); inputs {}, {}, {}; outputs {}, {}, {}",
+        env.domain_id, env.range, topics.camera_info, topics.object_clouds, topics.detections,
+        topics.refined, topics.status, topics.markers
+    );
+
+    // Each input keeps enough history for a frame's burst of three messages per queued frame.
+    let in_qos = settings.input_qos.profile(4 * settings.queue_depth.max(2));
+    let out_qos = settings.output_qos.profile(10);
+    let sub_info = node.create_subscription::<CameraInfo>(&make_topic::<CameraInfo>(&node, &topics.camera_info, &in_qos)?, None)?;
+    let sub_clouds =
+        node.create_subscription::<ObjectCloudArray>(&make_topic::<ObjectCloudArray>(&node, &topics.object_clouds, &in_qos)?, None)?;
+    let sub_dets =
+        node.create_subscription::<Detection3DArray>(&make_topic::<Detection3DArray>(&node, &topics.detections, &in_qos)?, None)?;
+    let outputs = Arc::new(Outputs {
+        refined: node.create_publisher(&make_topic::<Detection3DArray>(&node, &topics.refined, &out_qos)?, None)?,
+        status: node.create_publisher(&make_topic::<RefinementStatus>(&node, &topics.status, &out_qos)?, None)?,
+        markers: node.create_publisher(&make_topic::<MarkerArray>(&node, &topics.markers, &out_qos)?, None)?,
+    });
+    let diag_qos = crate::ros::qos::QosChoice::Reliable.profile(10);
+    let diagnostics: Publisher<DiagnosticArray> =
+        node.create_publisher(&make_topic::<DiagnosticArray>(&node, &topics.diagnostics, &diag_qos)?, None)?;
+    let param_server = ParamServer::new(&mut node, &context.get_parameter_events_topic())?;
+    let spinner = node.spinner().context("starting the ROS 2 spinner")?;
+
+    let stats = Arc::new(Stats::default());
+    let queue: Arc<FrameQueue<Pending>> = Arc::new(FrameQueue::default());
+
+    let spinner_task = tokio::spawn(async move {
+        if let Err(e) = spinner.spin().await {
+            tracing::warn!("ros2-client spinner stopped: {e:?}");
+        }
+    });
+    let effects = Arc::new(EngineEffects { refiner: refiner.clone() });
+    let param_task = tokio::spawn(param_server.serve(params.clone(), effects));
+    let diag_task = tokio::spawn(diagnostics_loop(diagnostics, params.clone(), stats.clone(), fq_name.clone()));
+    let (worker_done_tx, worker_done) = tokio::sync::oneshot::channel::<()>();
+    let worker = {
+        let (queue, params, refiner, outputs, stats) = (queue.clone(), params.clone(), refiner.clone(), outputs.clone(), stats.clone());
+        std::thread::Builder::new().name("georef-worker".into()).spawn(move || {
+            worker_loop(&queue, &params, &refiner, &outputs, &stats);
+            let _ = worker_done_tx.send(());
+        })?
+    };
+
+    let intake = intake_loop(&sub_info, &sub_clouds, &sub_dets, &queue, &params, &outputs, &stats);
+    tokio::pin!(intake);
+    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+    tokio::select! {
+        _ = &mut intake => {}
+        _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT: shutting down"),
+        _ = sigterm.recv() => tracing::info!("SIGTERM: shutting down"),
+    }
+    // Frames still waiting are dropped; the frame being refined may finish.
+    let waiting = queue.drain();
+    queue.close();
+    if !waiting.is_empty() {
+        tracing::info!("{} queued frames discarded at shutdown", waiting.len());
+    }
+    if tokio::time::timeout(Duration::from_millis(600), worker_done).await.is_ok() {
+        let _ = worker.join();
+    } else {
+        tracing::warn!("the worker is still refining; exiting without it");
+    }
+    param_task.abort();
+    diag_task.abort();
+    spinner_task.abort();
+    Ok(())
+}
+
+/// A paired frame on its way to the worker, with the time its first message arrived.
+struct Pending {
+    frame: Frame,
+    first_arrival: Instant,
+}
+
+/// Drains the three input streams into the pairer; hands complete frames to the
+/// queue and publishes timeouts. Returns only if every stream ends.
+async fn intake_loop(
+    sub_info: &ros2_client::Subscription<CameraInfo>,
+    sub_clouds: &ros2_client::Subscription<ObjectCloudArray>,
+    sub_dets: &ros2_client::Subscription<Detection3DArray>,
+    queue: &FrameQueue<Pending>,
+    params: &SharedParams,
+    outputs: &Outputs,
+    stats: &Stats,
+) {
+    let mut infos = std::pin::pin!(sub_info.async_stream());
+    let mut clouds = std::pin::pin!(sub_clouds.async_stream());
+    let mut dets = std::pin::pin!(sub_dets.async_stream());
+    let settings = params.settings();
+    let mut pairer = FramePairer::new(limits(&settings));
+    let mut tick = tokio::time::interval(Duration::from_millis(20));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        let now = Instant::now();
+        let (completed, given_up) = tokio::select! {
+            m = infos.next() => match m {
+                Some(Ok((msg, _))) => pairer.push_camera_info(msg, now),
+                Some(Err(e)) => { reject("camera_info", &e, stats); Default::default() }
+                None => return,
+            },
+            m = clouds.next() => match m {
+                Some(Ok((msg, _))) => pairer.push_clouds(msg, now),
+                Some(Err(e)) => { reject("object_clouds", &e, stats); Default::default() }
+                None => return,
+            },
+            m = dets.next() => match m {
+                Some(Ok((msg, _))) => pairer.push_detections(msg, now),
+                Some(Err(e)) => { reject("detections", &e, stats); Default::default() }
+                None => return,
+            },
+            _ = tick.tick() => {
+                pairer.set_limits(limits(&params.settings()));
+                (Vec::new(), pairer.expire(now))
+            }
+        };
+        report_expired(given_up, outputs, stats);
+        for (frame, first_arrival) in completed {
+            stats.frame_paired();
+            let settings = params.settings();
+            let pending = Pending { frame, first_arrival };
+            match settings.frame_policy {
+                FramePolicy::Latest => {
+                    for old in queue.push_latest(pending, settings.queue_depth) {
+                        drop_frame(old, outputs, stats);
+                    }
+                }
+                FramePolicy::All => queue.push_wait(pending, settings.queue_depth).await,
+            }
+            stats.set_queue_depth(queue.len());
+        }
+    }
+}
+
+fn report_expired(expired: Vec<Expired>, outputs: &Outputs, stats: &Stats) {
+    for e in expired {
+        stats.frame_timed_out();
+        outputs.statuses(e.statuses, stats);
+    }
+}
+
+fn limits(settings: &Settings) -> PairingLimits {
+    PairingLimits { timeout: settings.pair_timeout, ..PairingLimits::default() }
+}
+
+fn reject(what: &str, e: &ros2_client::ReadError, stats: &Stats) {
+    stats.message_rejected();
+    tracing::warn!("undecodable {what} message: {e:?}");
+}
+
+/// Reports every detection of an evicted frame as dropped.
+fn drop_frame(p: Pending, outputs: &Outputs, stats: &Stats) {
+    stats.frame_dropped();
+    outputs.statuses(pairing::dropped_statuses(&p.frame, "dropped: a newer frame arrived while the worker was busy (frame_policy latest)"), stats);
+}
+
+/// Takes frames off the queue and refines them, until the queue is closed.
+fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &SharedRefiner, outputs: &Outputs, stats: &Stats) {
+    while let Some(p) = queue.pop_blocking() {
+        stats.set_queue_depth(queue.len());
+        let settings = params.settings();
+        let options = RefineOptions { iterations: settings.iterations, seed: settings.seed };
+        let started = Instant::now();
+        let results = {
+            let r = refiner.read().unwrap_or_else(|e| e.into_inner());
+            let mut results = Vec::with_capacity(p.frame.detections.len());
+            for chunk in p.frame.detections.chunks(settings.max_batch.max(1)) {
+                results.extend(r.refine_batch(&p.frame.camera, chunk, &options));
+            }
+            results
+        };
+        let out = pairing::outputs(&p.frame, &results, started.elapsed());
+        if let Err(e) = outputs.refined.publish(out.refined) {
+            tracing::warn!("cannot publish refined detections: {e:?}");
+        }
+        if let Err(e) = outputs.markers.publish(out.markers) {
+            tracing::warn!("cannot publish markers: {e:?}");
+        }
+        outputs.statuses(out.statuses, stats);
+        stats.frame_done(p.first_arrival.elapsed());
+    }
+}
+
+/// Publishes `/diagnostics` every `diagnostics_period`.
+async fn diagnostics_loop(publisher: Publisher<DiagnosticArray>, params: Arc<SharedParams>, stats: Arc<Stats>, fq_name: String) {
+    let mut last_drops = 0;
+    loop {
+        tokio::time::sleep(params.settings().diagnostics_period).await;
+        let settings = params.settings();
+        let snap = stats.snapshot();
+        let dropping = snap.frames_dropped > last_drops;
+        last_drops = snap.frames_dropped;
+        let (level, message) = if dropping {
+            (1u8, format!("overloaded: dropping frames ({} so far)", snap.frames_dropped))
+        } else {
+            (0u8, format!("refining at {:.1} Hz", snap.rate_hz))
+        };
+        let mut values: Vec<KeyValue> = snap.key_values().into_iter().map(|(key, value)| KeyValue { key, value }).collect();
+        values.push(KeyValue { key: "iterations".into(), value: settings.iterations.to_string() });
+        values.push(KeyValue { key: "frame_policy".into(), value: settings.frame_policy.name().into() });
+        let msg = DiagnosticArray {
+            header: Header { stamp: now_stamp(), frame_id: String::new() },
+            status: vec![DiagnosticStatus {
+                level,
+                name: format!("{}: refinement", fq_name.trim_start_matches('/')),
+                message,
+                hardware_id: "cpu".into(),
+                values,
+            }],
+        };
+        if let Err(e) = publisher.publish(msg) {
+            tracing::warn!("cannot publish diagnostics: {e:?}");
+        }
+    }
+}
+
+fn now_stamp() -> crate::msgs::builtin_interfaces::Time {
+    let ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0);
+    crate::msgs::builtin_interfaces::Time::from_nanos(ns)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn topics_follow_namespace_and_remaps() {
+        let t = TopicNames::resolve("/", NODE_NAME, &[]);
+        assert_eq!(t.camera_info, "/camera/camera_info");
+        assert_eq!(t.object_clouds, "/georef/object_clouds");
+        assert_eq!(t.refined, "/georef/refined");
+        assert_eq!(t.diagnostics, "/diagnostics");
+        let t = TopicNames::resolve("/robot", NODE_NAME, &[("georef/detections".into(), "/det".into())]);
+        assert_eq!(t.camera_info, "/robot/camera/camera_info");
+        assert_eq!(t.detections, "/det");
+        assert_eq!(t.diagnostics, "/diagnostics");
+    }
+
+    #[test]
+    fn parameters_layer_file_then_overrides() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("p.yaml");
+        std::fs::write(&f, "georef_refiner:\n  ros__parameters:\n    iterations: 3\n    max_batch: 4\n").unwrap();
+        let setup = NodeSetup {
+            params_file: Some(f),
+            ros_args: RosArgs::parse(["-p", "iterations:=2"]).unwrap(),
+        };
+        let s = parameters(&setup, "/georef_refiner").unwrap().settings();
+        assert_eq!((s.iterations, s.max_batch), (2, 4));
+        let bad = NodeSetup { params_file: None, ros_args: RosArgs::parse(["-p", "iterations:=20"]).unwrap() };
+        assert!(parameters(&bad, "/georef_refiner").unwrap_err().to_string().contains("outside"));
+    }
+}
