@@ -189,9 +189,11 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
         topics.refined, topics.status, topics.markers
     );
 
-    // Each input keeps enough history for a frame's burst of three messages per queued frame.
-    let in_qos = settings.input_qos.profile(4 * settings.queue_depth.max(2));
-    let out_qos = settings.output_qos.profile(10);
+    // The intake drains the readers at once, so their history only absorbs bursts;
+    // statuses come one per detection, so their writer keeps more of them.
+    let in_qos = settings.input_qos.profile(50);
+    let out_qos = settings.output_qos.profile(20);
+    let status_qos = settings.output_qos.profile(500);
     let sub_info = node.create_subscription::<CameraInfo>(&make_topic::<CameraInfo>(&node, &topics.camera_info, &in_qos)?, None)?;
     let sub_clouds =
         node.create_subscription::<ObjectCloudArray>(&make_topic::<ObjectCloudArray>(&node, &topics.object_clouds, &in_qos)?, None)?;
@@ -199,7 +201,7 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
         node.create_subscription::<Detection3DArray>(&make_topic::<Detection3DArray>(&node, &topics.detections, &in_qos)?, None)?;
     let outputs = Arc::new(Outputs {
         refined: node.create_publisher(&make_topic::<Detection3DArray>(&node, &topics.refined, &out_qos)?, None)?,
-        status: node.create_publisher(&make_topic::<RefinementStatus>(&node, &topics.status, &out_qos)?, None)?,
+        status: node.create_publisher(&make_topic::<RefinementStatus>(&node, &topics.status, &status_qos)?, None)?,
         markers: node.create_publisher(&make_topic::<MarkerArray>(&node, &topics.markers, &out_qos)?, None)?,
     });
     let diag_qos = crate::ros::qos::QosChoice::Reliable.profile(10);

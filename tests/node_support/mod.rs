@@ -108,14 +108,264 @@ pub fn wait_for_log(log: &Path, needle: &str, limit: Duration) -> bool {
 
 /// Writes random compact GeoReF weights (and the config JSON beside them) into `dir`:
 /// the node and replay give the same results with any weights, so tests need no
-/// trained model.
+/// trained model. The depth factor of the translation head is centred on 1 (its
+/// output bias), so that random steps keep objects in front of the camera.
 pub fn random_model(dir: &Path) -> PathBuf {
     use georef::model::{Config, GeoRef};
     let cfg = Config::compact();
     let path = dir.join("random_compact.safetensors");
+    let device = candle_core::Device::Cpu;
     let varmap = candle_nn::VarMap::new();
-    GeoRef::from_varmap(&cfg, &varmap, &candle_core::Device::Cpu).expect("random network");
+    GeoRef::from_varmap(&cfg, &varmap, &device).expect("random network");
+    {
+        let data = varmap.data().lock().unwrap();
+        let bias = data.get("ts_head.head_t.conv_p.bias").expect("translation head bias");
+        bias.set(&candle_core::Tensor::ones(bias.shape(), candle_core::DType::F32, &device).unwrap()).unwrap();
+    }
     varmap.save(&path).expect("saving random weights");
     cfg.save(&Config::path_beside(&path)).expect("saving the config");
     path
+}
+
+use georef::geometry::Camera;
+use georef::msgs::builtin_interfaces::Time;
+use georef::msgs::diagnostic_msgs::DiagnosticArray;
+use georef::msgs::geometry_msgs::{Point, Pose, PoseWithCovariance, Quaternion, Vector3};
+use georef::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray, RefinementStatus};
+use georef::msgs::pointcloud::encode_xyz;
+use georef::msgs::sensor_msgs::{CameraInfo, PointCloud2};
+use georef::msgs::std_msgs::Header;
+use georef::msgs::vision_msgs::{BoundingBox3D, Detection3D, Detection3DArray, ObjectHypothesis, ObjectHypothesisWithPose};
+use georef::msgs::RosMessage;
+use ros2_client::rcl_interfaces::{
+    DescribeParametersRequest, DescribeParametersResponse, GetParametersRequest, GetParametersResponse, SetParametersRequest,
+    SetParametersResponse,
+};
+use ros2_client::service::Client;
+use ros2_client::{
+    MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher, ServiceMapping, ServiceTypeName, Subscription,
+};
+
+/// A header with stamp `sec`.`nanosec` in frame `camera`.
+pub fn header(sec: i32, nanosec: u32) -> Header {
+    Header { stamp: Time { sec, nanosec }, frame_id: "camera".into() }
+}
+
+/// Points on the faces of an axis-aligned box.
+pub fn box_points(center: [f64; 3], size: [f64; 3], n: usize, seed: u64) -> Vec<nalgebra::Point3<f32>> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| {
+            let mut p = [0.0f64; 3];
+            for a in 0..3 {
+                p[a] = rng.random_range(-0.5..0.5) * size[a];
+            }
+            let axis = rng.random_range(0..3);
+            p[axis] = if rng.random_bool(0.5) { 0.5 } else { -0.5 } * size[axis];
+            nalgebra::Point3::new((center[0] + p[0]) as f32, (center[1] + p[1]) as f32, (center[2] + p[2]) as f32)
+        })
+        .collect()
+}
+
+/// A detection with identity rotation.
+pub fn detection(h: &Header, id: &str, class: &str, center: [f64; 3], size: [f64; 3]) -> Detection3D {
+    let pose = Pose {
+        position: Point { x: center[0], y: center[1], z: center[2] },
+        orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 },
+    };
+    Detection3D {
+        header: h.clone(),
+        results: vec![ObjectHypothesisWithPose {
+            hypothesis: ObjectHypothesis { class_id: class.into(), score: 0.9 },
+            pose: PoseWithCovariance { pose, ..PoseWithCovariance::default() },
+        }],
+        bbox: BoundingBox3D { center: pose, size: Vector3 { x: size[0], y: size[1], z: size[2] } },
+        id: id.into(),
+    }
+}
+
+/// One input frame: camera_info, clouds and detections with one stamp.
+pub struct FrameMsgs {
+    pub info: CameraInfo,
+    pub clouds: ObjectCloudArray,
+    pub dets: Detection3DArray,
+}
+
+/// A frame of `n` good detections (alternating mug / bowl), ids `<tag>-<i>`.
+pub fn good_frame(sec: i32, tag: &str, n: usize) -> FrameMsgs {
+    let h = header(sec, 0);
+    let mut clouds = Vec::new();
+    let mut dets = Vec::new();
+    for i in 0..n {
+        let class = if i % 2 == 0 { "mug" } else { "bowl" };
+        let center = [0.12 * i as f64 - 0.25, 0.02, 0.7];
+        let size = [0.12, 0.1, 0.09];
+        let id = format!("{tag}-{i}");
+        dets.push(detection(&h, &id, class, center, size));
+        clouds.push(ObjectCloud { id: id.clone(), cloud: encode_xyz(h.clone(), &box_points(center, size, 300, i as u64)) });
+    }
+    FrameMsgs {
+        info: CameraInfo::from_camera(h.clone(), &Camera::REAL275),
+        clouds: ObjectCloudArray { header: h.clone(), clouds },
+        dets: Detection3DArray { header: h, detections: dets },
+    }
+}
+
+/// A PointCloud2 that claims more points than it carries.
+pub fn truncated_cloud(h: &Header) -> PointCloud2 {
+    let mut c = encode_xyz(h.clone(), &box_points([0.0, 0.0, 0.7], [0.1; 3], 50, 1));
+    c.width = 5000;
+    c.row_step = c.point_step * 5000;
+    c
+}
+
+/// A test-side ROS 2 node: publishers of the node's inputs, readers of its outputs.
+pub struct Rig {
+    pub node: Node,
+    pub info: Publisher<CameraInfo>,
+    pub clouds: Publisher<ObjectCloudArray>,
+    pub dets: Publisher<Detection3DArray>,
+    pub status: Subscription<RefinementStatus>,
+    pub refined: Subscription<Detection3DArray>,
+    pub diagnostics: Subscription<DiagnosticArray>,
+    set_params: Client<SetParametersRequest, SetParametersResponse>,
+    get_params: Client<GetParametersRequest, GetParametersResponse>,
+    describe_params: Client<DescribeParametersRequest, DescribeParametersResponse>,
+    _context: ros2_client::Context,
+}
+
+fn topic<M: RosMessage>(node: &Node, name: &str, qos: &ros2_client::QosProfile) -> ros2_client::dds::rustdds::Topic {
+    let d = M::DEFINITION;
+    node.create_topic(&Name::parse(name).unwrap(), MessageTypeName::new(d.package, d.name), qos).unwrap()
+}
+
+impl Rig {
+    /// Creates the rig (its spinner runs on a thread of its own).
+    pub fn new() -> Rig {
+        let context = georef::ros::context::DdsEnv::from_env().unwrap().context().unwrap();
+        let mut node = context.new_node(NodeName::new("/", "georef_test_rig").unwrap(), NodeOptions::new().enable_rosout(false)).unwrap();
+        let qos = georef::ros::qos::QosChoice::Reliable.profile(500);
+        let info = node.create_publisher(&topic::<CameraInfo>(&node, "/camera/camera_info", &qos), None).unwrap();
+        let clouds = node.create_publisher(&topic::<ObjectCloudArray>(&node, "/georef/object_clouds", &qos), None).unwrap();
+        let dets = node.create_publisher(&topic::<Detection3DArray>(&node, "/georef/detections", &qos), None).unwrap();
+        let status = node.create_subscription(&topic::<RefinementStatus>(&node, "/georef/status", &qos), None).unwrap();
+        let refined = node.create_subscription(&topic::<Detection3DArray>(&node, "/georef/refined", &qos), None).unwrap();
+        let diagnostics = node.create_subscription(&topic::<DiagnosticArray>(&node, "/diagnostics", &qos), None).unwrap();
+        let sqos = georef::ros::qos::QosChoice::Reliable.profile(10);
+        let target = "/georef_refiner";
+        let svc = |n: &str| Name::new(target, n).unwrap();
+        let ty = |n: &str| ServiceTypeName::new("rcl_interfaces", n);
+        let m = ServiceMapping::Enhanced;
+        let set_params = node.create_client(m, &svc("set_parameters"), &ty("SetParameters"), sqos.clone(), sqos.clone()).unwrap();
+        let get_params = node.create_client(m, &svc("get_parameters"), &ty("GetParameters"), sqos.clone(), sqos.clone()).unwrap();
+        let describe_params =
+            node.create_client(m, &svc("describe_parameters"), &ty("DescribeParameters"), sqos.clone(), sqos).unwrap();
+        let spinner = node.spinner().unwrap();
+        std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
+        Rig { node, info, clouds, dets, status, refined, diagnostics, set_params, get_params, describe_params, _context: context }
+    }
+
+    /// Waits until the node under test matches every rig endpoint.
+    pub fn wait_matched(&self, limit: Duration) -> bool {
+        let start = Instant::now();
+        while start.elapsed() < limit {
+            let n = &self.node;
+            if self.info.get_subscription_count(n) > 0
+                && self.clouds.get_subscription_count(n) > 0
+                && self.dets.get_subscription_count(n) > 0
+                && self.status.get_publisher_count(n) > 0
+                && self.refined.get_publisher_count(n) > 0
+            {
+                std::thread::sleep(Duration::from_millis(300));
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        false
+    }
+
+    /// Publishes a frame's three messages.
+    pub fn send(&self, f: &FrameMsgs) {
+        self.info.publish(f.info.clone()).unwrap();
+        self.clouds.publish(f.clouds.clone()).unwrap();
+        self.dets.publish(f.dets.clone()).unwrap();
+    }
+
+    /// Collects statuses until `ids` all have one (or `limit` passes).
+    pub fn statuses_for(&self, ids: &[String], limit: Duration) -> std::collections::BTreeMap<String, RefinementStatus> {
+        let mut got = std::collections::BTreeMap::new();
+        let start = Instant::now();
+        while start.elapsed() < limit && !ids.iter().all(|i| got.contains_key(i)) {
+            match self.status.take() {
+                Ok(Some((s, _))) => {
+                    got.insert(s.id.clone(), s);
+                }
+                _ => std::thread::sleep(Duration::from_millis(5)),
+            }
+        }
+        got
+    }
+
+    /// The newest diagnostics value of `key`, waiting up to `limit` for one.
+    pub fn diagnostic(&self, key: &str, limit: Duration) -> Option<String> {
+        let start = Instant::now();
+        let mut last = None;
+        while start.elapsed() < limit {
+            while let Ok(Some((d, _))) = self.diagnostics.take() {
+                for s in d.status {
+                    if let Some(kv) = s.values.iter().find(|kv| kv.key == key) {
+                        last = Some(kv.value.clone());
+                    }
+                }
+            }
+            if last.is_some() {
+                return last;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        last
+    }
+}
+
+fn call<Req, Resp>(node: &Node, client: &Client<Req, Resp>, req: Req) -> Resp
+where
+    Req: ros2_client::Message + Clone + 'static,
+    Resp: ros2_client::Message + 'static,
+{
+    let rt = tokio::runtime::Builder::new_current_thread().enable_time().build().unwrap();
+    rt.block_on(async {
+        tokio::time::timeout(Duration::from_secs(10), client.wait_for_service(node)).await.expect("parameter service never appeared");
+        tokio::time::timeout(Duration::from_secs(10), client.async_call_service(req))
+            .await
+            .expect("parameter service call timed out")
+            .expect("parameter service call failed")
+    })
+}
+
+impl Rig {
+    /// Sets one parameter of the node under test; returns (successful, reason).
+    pub fn set_param(&self, name: &str, value: ParameterValue) -> (bool, String) {
+        let req = SetParametersRequest { parameter: vec![ros2_client::Parameter { name: name.into(), value }.into()] };
+        let r = call(&self.node, &self.set_params, req);
+        let r = r.results.into_iter().next().expect("one result per parameter");
+        (r.successful, r.reason)
+    }
+
+    /// Reads one parameter of the node under test.
+    pub fn get_param(&self, name: &str) -> ParameterValue {
+        let r = call(&self.node, &self.get_params, GetParametersRequest { names: vec![name.into()] });
+        r.values.into_iter().next().map(ParameterValue::from).unwrap_or(ParameterValue::NotSet)
+    }
+
+    /// Describes one parameter of the node under test.
+    pub fn describe_param(&self, name: &str) -> ros2_client::parameters::raw::ParameterDescriptor {
+        let r = call(&self.node, &self.describe_params, DescribeParametersRequest { names: vec![name.into()] });
+        r.values.into_iter().next().expect("one descriptor")
+    }
+}
+
+/// The ids of a frame's detections.
+pub fn ids(f: &FrameMsgs) -> Vec<String> {
+    f.dets.detections.iter().map(|d| d.id.clone()).collect()
 }
