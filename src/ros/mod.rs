@@ -16,6 +16,7 @@ pub mod params;
 pub mod qos;
 pub mod play;
 pub mod queue;
+pub mod record;
 pub mod raw;
 pub mod shutdown;
 pub mod stats;

@@ -3,6 +3,7 @@
 //! Messages go out byte for byte as recorded (no decoding), on `rt/<topic>` with the
 //! DDS type name of the channel's schema, so any CDR bag plays, not only ours.
 
+use crate::bag::BagReader;
 use crate::ros::context::DdsEnv;
 use crate::ros::qos::QosChoice;
 use crate::ros::raw::{RawAdapter, RawCdr};
@@ -51,60 +52,51 @@ pub fn dds_type_name(ros_type: &str) -> Option<String> {
     }
 }
 
-struct Record {
-    log_time: u64,
-    channel: u16,
-    data: Vec<u8>,
-}
-
-/// Plays the bag; returns when it ends (or at SIGINT/SIGTERM).
-pub fn play(opts: &PlayOptions) -> anyhow::Result<PlaySummary> {
-    anyhow::ensure!(opts.rate.is_finite() && opts.rate > 0.0, "--rate must be positive, got {}", opts.rate);
-    let stop = StopFlag::on_signals()?;
-    let bytes = std::fs::read(&opts.bag).with_context(|| format!("reading {}", opts.bag.display()))?;
-
-    // Channels and records, in log-time order (rosbag2 writes them nearly so; sort to be sure).
-    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
-    let mut records = Vec::new();
-    let mut summary = PlaySummary::default();
-    for m in mcap::MessageStream::new(&bytes).with_context(|| format!("opening {}", opts.bag.display()))? {
-        let m = match m {
-            Ok(m) => m,
+/// The topics of a bag and their ROS types (first pass, streaming).
+fn bag_topics(opts: &PlayOptions) -> anyhow::Result<BTreeMap<String, String>> {
+    let mut topics = BTreeMap::new();
+    for m in BagReader::open(&opts.bag)? {
+        match m {
+            Ok(m) => {
+                if opts.topics.is_empty() || opts.topics.iter().any(|t| t == m.topic()) {
+                    topics.entry(m.topic().to_string()).or_insert_with(|| m.schema_name().to_string());
+                }
+            }
             Err(e) => {
                 tracing::warn!("{}: stopping at damaged data: {e}", opts.bag.display());
                 break;
             }
-        };
-        let topic = m.channel.topic.clone();
-        if !opts.topics.is_empty() && !opts.topics.contains(&topic) {
-            continue;
         }
-        let schema = m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
-        if m.channel.message_encoding != "cdr" || dds_type_name(&schema).is_none() {
-            *summary.skipped.entry(topic).or_default() += 1;
-            continue;
-        }
-        channels.entry(m.channel.id).or_insert((topic, schema));
-        records.push(Record { log_time: m.log_time, channel: m.channel.id, data: m.data.into_owned() });
     }
-    records.sort_by_key(|r| r.log_time);
-    drop(bytes);
-    anyhow::ensure!(!records.is_empty(), "{} has no CDR messages to play", opts.bag.display());
+    Ok(topics)
+}
+
+/// Plays the bag; returns when it ends (or at SIGINT/SIGTERM). Messages stream from
+/// the file while playing, so memory stays flat whatever the bag's size.
+pub fn play(opts: &PlayOptions) -> anyhow::Result<PlaySummary> {
+    anyhow::ensure!(opts.rate.is_finite() && opts.rate > 0.0, "--rate must be positive, got {}", opts.rate);
+    let stop = StopFlag::on_signals()?;
+    let topics = bag_topics(opts).with_context(|| format!("reading {}", opts.bag.display()))?;
+    let mut summary = PlaySummary::default();
+    anyhow::ensure!(!topics.is_empty(), "{} has no messages to play", opts.bag.display());
 
     let env = DdsEnv::from_env()?;
     let context = env.context()?;
     let dp = context.domain_participant();
     let qos: QosPolicies = (&opts.qos.profile(50)).into();
     let publisher = dp.create_publisher(&qos)?;
-    let mut writers: BTreeMap<u16, (String, DataWriter<RawCdr, RawAdapter>)> = BTreeMap::new();
+    let mut writers: BTreeMap<String, (String, DataWriter<RawCdr, RawAdapter>)> = BTreeMap::new();
     let mut dds_names = Vec::new();
-    for (id, (topic, schema)) in &channels {
+    for (topic, schema) in &topics {
+        let Some(type_name) = dds_type_name(schema) else {
+            tracing::warn!("{topic}: schema {schema:?} names no ROS type; not played");
+            continue;
+        };
         let name = opts.remaps.iter().find(|(f, _)| f == topic).map(|(_, t)| t.clone()).unwrap_or_else(|| topic.clone());
         let dds_name = format!("rt{}", if name.starts_with('/') { name.clone() } else { format!("/{name}") });
-        let type_name = dds_type_name(schema).expect("checked above");
         let t = dp.create_topic(dds_name.clone(), type_name, &qos, TopicKind::NoKey)?;
         dds_names.push(dds_name);
-        writers.insert(*id, (name, publisher.create_datawriter_no_key::<RawCdr, RawAdapter>(&t, None)?));
+        writers.insert(topic.clone(), (name, publisher.create_datawriter_no_key::<RawCdr, RawAdapter>(&t, None)?));
     }
 
     let wait_start = Instant::now();
@@ -120,18 +112,28 @@ pub fn play(opts: &PlayOptions) -> anyhow::Result<PlaySummary> {
         stop.sleep(Duration::from_millis(200));
     }
 
-    let t0 = records[0].log_time;
-    let span = records.last().map_or(0, |r| r.log_time - t0);
     loop {
         let start = Instant::now();
-        for r in &records {
+        let mut t0: Option<u64> = None;
+        let mut last = 0u64;
+        for m in BagReader::open(&opts.bag)? {
             if stop.is_set() {
                 return Ok(summary);
             }
-            let due = Duration::from_nanos(((r.log_time - t0) as f64 / opts.rate) as u64);
+            let m = match m {
+                Ok(m) => m,
+                Err(e) => {
+                    tracing::warn!("{}: stopping at damaged data: {e}", opts.bag.display());
+                    break;
+                }
+            };
+            let Some((topic, writer)) = writers.get(m.topic()) else { continue };
+            let first = *t0.get_or_insert(m.log_time());
+            last = last.max(m.log_time());
+            let offset = m.log_time().saturating_sub(first);
+            let due = Duration::from_nanos((offset as f64 / opts.rate) as u64);
             stop.sleep(due.saturating_sub(start.elapsed()));
-            let (topic, writer) = &writers[&r.channel];
-            let raw = match RawCdr::from_bag_bytes(&r.data) {
+            let raw = match RawCdr::from_bag_bytes(m.data()) {
                 Ok(raw) if raw.little_endian => raw,
                 Ok(_) | Err(_) => {
                     *summary.skipped.entry(topic.clone()).or_default() += 1;
@@ -146,11 +148,13 @@ pub fn play(opts: &PlayOptions) -> anyhow::Result<PlaySummary> {
                 }
             }
         }
-        if !opts.looped || stop.is_set() {
+        if !opts.looped || stop.is_set() || t0.is_none() {
             break;
         }
-        // Keep the recorded gap between the last and the first message of the next round.
-        stop.sleep(Duration::from_nanos((span as f64 / opts.rate / records.len().max(1) as f64) as u64));
+        // One mean message gap between the end of a round and the start of the next.
+        let n: u64 = summary.published.values().sum::<u64>().max(1);
+        let span = last.saturating_sub(t0.unwrap_or(last));
+        stop.sleep(Duration::from_nanos((span as f64 / opts.rate / n as f64) as u64));
     }
     // Let reliable readers fetch what they missed before the writers go away.
     for (_, w) in writers.values() {
