@@ -7,10 +7,14 @@
 //! The model knows nothing of ROS; the ROS layer knows nothing of tensors.
 
 pub mod bag;
+pub mod eval;
+pub mod frame;
 pub mod geometry;
+pub mod icp;
 pub mod model;
 pub mod msgs;
 pub mod priors;
 pub mod refine;
 pub mod ros;
 pub mod status;
+pub mod synth;
