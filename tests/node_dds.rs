@@ -116,12 +116,13 @@ fn bad_input_and_overload_give_statuses_and_the_node_keeps_running() {
     assert_eq!(code("orphan"), Some(StatusCode::NoDetection as u8), "{s:?}");
     assert!(s.values().filter(|s| s.code != 0).all(|s| !s.reason.is_empty()));
 
-    // Detections whose clouds and camera_info never come: a timeout with a reason.
+    // Detections whose clouds never come: a timeout with a reason, counted.
     let partial = good_frame(11, "partial", 2);
     rig.dets.publish(partial.dets.clone()).unwrap();
     let s = rig.statuses_for(&ids(&partial), Duration::from_secs(10));
-    assert!(s.values().all(|s| s.code == StatusCode::NoCloud as u8 && s.reason.contains("timed out")), "{s:?}");
+    assert!(s.values().all(|s| s.code == StatusCode::Timeout as u8 && !s.reason.is_empty()), "{s:?}");
     assert_eq!(s.len(), 2);
+    assert!(rig.diagnostic_at_least("frames_timed_out", 1, Duration::from_secs(5)) >= 1);
 
     // What one frame of five costs, then a burst at ten times that rate.
     let probe = good_frame(12, "probe", 5);
@@ -143,8 +144,8 @@ fn bad_input_and_overload_give_statuses_and_the_node_keeps_running() {
     assert!(dropped > 0 && ok > 0, "dropped {dropped}, ok {ok}");
     // The newest frame is never the one dropped under `latest`.
     assert!(burst.last().map(ids).unwrap().iter().all(|i| s[i].code == 0));
-    let frames_dropped: u64 = rig.diagnostic("frames_dropped", Duration::from_secs(5)).unwrap().parse().unwrap();
-    assert!(frames_dropped * 5 >= dropped as u64 && frames_dropped > 0, "diagnostics: {frames_dropped} frames dropped");
+    let frames_dropped = rig.diagnostic_at_least("frames_dropped", (dropped as u64).div_ceil(5), Duration::from_secs(5));
+    assert_eq!(frames_dropped * 5, dropped as u64, "diagnostics count every dropped frame");
 
     // Still alive and refining.
     let after = good_frame(200, "after", 2);

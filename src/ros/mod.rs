@@ -10,7 +10,6 @@ pub mod args;
 pub mod context;
 pub mod engine;
 pub mod node;
-pub mod pairing;
 pub mod param_server;
 pub mod params;
 pub mod qos;

@@ -12,14 +12,16 @@ use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::std_msgs::Header;
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::msgs::visualization_msgs::MarkerArray;
+use crate::frame::{frame_outputs, Frame, Pairer};
+use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::RosMessage;
-use crate::refine::{PoseRefiner, RefineOptions};
+use crate::refine::{PoseRefiner, RefineError, RefineOptions};
+use crate::status::StatusCode;
 use crate::ros::args::{resolve_topic, RosArgs};
 use crate::ros::context::DdsEnv;
 use crate::ros::engine::{self, EngineEffects, SharedRefiner};
 use crate::ros::param_server::{ParamServer, SharedParams};
-use crate::ros::pairing::{self, Expired, Frame, FramePairer, PairingLimits};
-use crate::ros::params::{FramePolicy, ParamTable, Settings};
+use crate::ros::params::{FramePolicy, ParamTable};
 use crate::ros::queue::FrameQueue;
 use crate::ros::stats::Stats;
 use crate::ros::yaml;
@@ -261,8 +263,40 @@ struct Pending {
     first_arrival: Instant,
 }
 
-/// Drains the three input streams into the pairer; hands complete frames to the
-/// queue and publishes timeouts. Returns only if every stream ends.
+/// Most incomplete frames the pairer holds; beyond it the oldest times out.
+const MAX_INCOMPLETE: usize = 64;
+
+/// Whether a frame out of the pairer is a paired frame (to refine and publish) rather
+/// than the remains of an incomplete one (timed out, evicted or superseded).
+fn is_paired(f: &Frame) -> bool {
+    !f.detections.is_empty() || f.failures.is_empty() || f.failures.iter().any(|x| x.code != StatusCode::Timeout)
+}
+
+/// When each pending stamp's first message arrived: the pairer is clock-free, so the
+/// node keeps arrival times for the pairing timeout and the latency.
+#[derive(Default)]
+struct Arrivals(std::collections::BTreeMap<Time, Instant>);
+
+impl Arrivals {
+    fn note(&mut self, stamp: Time, now: Instant) {
+        self.0.entry(stamp).or_insert(now);
+    }
+
+    fn take(&mut self, stamp: &Time, now: Instant) -> Instant {
+        self.0.remove(stamp).unwrap_or(now)
+    }
+
+    /// The stamp just after the newest one that has waited `timeout`, if any has.
+    fn expiry_bound(&mut self, now: Instant, timeout: Duration) -> Option<Time> {
+        let newest = self.0.iter().filter(|(_, t)| now.duration_since(**t) >= timeout).map(|(s, _)| *s).max()?;
+        // Forget everything the expiry will take, so the map stays as small as the pairer.
+        self.0.retain(|s, _| *s > newest);
+        Some(Time::from_nanos(newest.as_nanos() + 1))
+    }
+}
+
+/// Drains the three input streams into the pairer; hands paired frames to the queue
+/// and publishes the statuses of incomplete ones. Returns only if a stream ends.
 async fn intake_loop(
     sub_info: &ros2_client::Subscription<CameraInfo>,
     sub_clouds: &ros2_client::Subscription<ObjectCloudArray>,
@@ -275,35 +309,40 @@ async fn intake_loop(
     let mut infos = std::pin::pin!(sub_info.async_stream());
     let mut clouds = std::pin::pin!(sub_clouds.async_stream());
     let mut dets = std::pin::pin!(sub_dets.async_stream());
-    let settings = params.settings();
-    let mut pairer = FramePairer::new(limits(&settings));
+    let mut pairer = Pairer::new(MAX_INCOMPLETE);
+    let mut arrivals = Arrivals::default();
     let mut tick = tokio::time::interval(Duration::from_millis(20));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
         let now = Instant::now();
-        let (completed, given_up) = tokio::select! {
+        let frames = tokio::select! {
             m = infos.next() => match m {
-                Some(Ok((msg, _))) => pairer.push_camera_info(msg, now),
-                Some(Err(e)) => { reject("camera_info", &e, stats); Default::default() }
+                Some(Ok((msg, _))) => { pairer.push_camera_info(&msg); Vec::new() }
+                Some(Err(e)) => { reject("camera_info", &e, stats); Vec::new() }
                 None => return,
             },
             m = clouds.next() => match m {
-                Some(Ok((msg, _))) => pairer.push_clouds(msg, now),
-                Some(Err(e)) => { reject("object_clouds", &e, stats); Default::default() }
+                Some(Ok((msg, _))) => { arrivals.note(msg.header.stamp, now); pairer.push_clouds(msg) }
+                Some(Err(e)) => { reject("object_clouds", &e, stats); Vec::new() }
                 None => return,
             },
             m = dets.next() => match m {
-                Some(Ok((msg, _))) => pairer.push_detections(msg, now),
-                Some(Err(e)) => { reject("detections", &e, stats); Default::default() }
+                Some(Ok((msg, _))) => { arrivals.note(msg.header.stamp, now); pairer.push_detections(msg) }
+                Some(Err(e)) => { reject("detections", &e, stats); Vec::new() }
                 None => return,
             },
-            _ = tick.tick() => {
-                pairer.set_limits(limits(&params.settings()));
-                (Vec::new(), pairer.expire(now))
-            }
+            _ = tick.tick() => match arrivals.expiry_bound(now, params.settings().pair_timeout) {
+                Some(before) => pairer.expire(before),
+                None => Vec::new(),
+            },
         };
-        report_expired(given_up, outputs, stats);
-        for (frame, first_arrival) in completed {
+        for frame in frames {
+            let first_arrival = arrivals.take(&frame.header.stamp, now);
+            if !is_paired(&frame) {
+                stats.frame_timed_out();
+                outputs.statuses(frame_outputs(&frame, &[], Duration::ZERO).statuses, stats);
+                continue;
+            }
             stats.frame_paired();
             let settings = params.settings();
             let pending = Pending { frame, first_arrival };
@@ -320,26 +359,22 @@ async fn intake_loop(
     }
 }
 
-fn report_expired(expired: Vec<Expired>, outputs: &Outputs, stats: &Stats) {
-    for e in expired {
-        stats.frame_timed_out();
-        outputs.statuses(e.statuses, stats);
-    }
-}
-
-fn limits(settings: &Settings) -> PairingLimits {
-    PairingLimits { timeout: settings.pair_timeout, ..PairingLimits::default() }
-}
-
 fn reject(what: &str, e: &ros2_client::ReadError, stats: &Stats) {
     stats.message_rejected();
     tracing::warn!("undecodable {what} message: {e:?}");
 }
 
-/// Reports every detection of an evicted frame as dropped.
+/// Reports every detection of an evicted frame as dropped (its own failures keep their codes).
 fn drop_frame(p: Pending, outputs: &Outputs, stats: &Stats) {
     stats.frame_dropped();
-    outputs.statuses(pairing::dropped_statuses(&p.frame, "dropped: a newer frame arrived while the worker was busy (frame_policy latest)"), stats);
+    let reason = "dropped: a newer frame arrived while the worker was busy (frame_policy latest)";
+    let results: Vec<Result<crate::refine::Refinement, RefineError>> = p
+        .frame
+        .detections
+        .iter()
+        .map(|d| Err(RefineError { id: d.id.clone(), code: StatusCode::Dropped, reason: reason.into() }))
+        .collect();
+    outputs.statuses(frame_outputs(&p.frame, &results, Duration::ZERO).statuses, stats);
 }
 
 /// Takes frames off the queue and refines them, until the queue is closed.
@@ -349,15 +384,16 @@ fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &Sha
         let settings = params.settings();
         let options = RefineOptions { iterations: settings.iterations, seed: settings.seed };
         let started = Instant::now();
-        let results = {
+        let mut results = Vec::with_capacity(p.frame.detections.len());
+        if let Some(camera) = &p.frame.camera {
             let r = refiner.read().unwrap_or_else(|e| e.into_inner());
-            let mut results = Vec::with_capacity(p.frame.detections.len());
+            // One batch per frame, split only beyond max_batch (the sampling seed of a
+            // detection depends on its index in the batch, as in `georef replay`).
             for chunk in p.frame.detections.chunks(settings.max_batch.max(1)) {
-                results.extend(r.refine_batch(&p.frame.camera, chunk, &options));
+                results.extend(r.refine_batch(camera, chunk, &options));
             }
-            results
-        };
-        let out = pairing::outputs(&p.frame, &results, started.elapsed());
+        }
+        let out = frame_outputs(&p.frame, &results, started.elapsed());
         if let Err(e) = outputs.refined.publish(out.refined) {
             tracing::warn!("cannot publish refined detections: {e:?}");
         }

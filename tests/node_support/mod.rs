@@ -278,6 +278,9 @@ impl Rig {
                 && self.refined.get_publisher_count(n) > 0
             {
                 std::thread::sleep(Duration::from_millis(300));
+                // The latest camera_info serves every frame: send one ahead of them.
+                self.info.publish(CameraInfo::from_camera(header(0, 0), &Camera::REAL275)).unwrap();
+                std::thread::sleep(Duration::from_millis(100));
                 return true;
             }
             std::thread::sleep(Duration::from_millis(50));
@@ -307,20 +310,21 @@ impl Rig {
         got
     }
 
-    /// The newest diagnostics value of `key`, waiting up to `limit` for one.
-    pub fn diagnostic(&self, key: &str, limit: Duration) -> Option<String> {
+    /// Waits (up to `limit`) for `/diagnostics` to report `key` >= `min`; returns the
+    /// last value seen (0 if none).
+    pub fn diagnostic_at_least(&self, key: &str, min: u64, limit: Duration) -> u64 {
         let start = Instant::now();
-        let mut last = None;
+        let mut last = 0;
         while start.elapsed() < limit {
             while let Ok(Some((d, _))) = self.diagnostics.take() {
                 for s in d.status {
-                    if let Some(kv) = s.values.iter().find(|kv| kv.key == key) {
-                        last = Some(kv.value.clone());
+                    if let Some(v) = s.values.iter().find(|kv| kv.key == key).and_then(|kv| kv.value.parse().ok()) {
+                        last = v;
                     }
                 }
             }
-            if last.is_some() {
-                return last;
+            if last >= min {
+                break;
             }
             std::thread::sleep(Duration::from_millis(20));
         }

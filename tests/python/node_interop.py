@@ -109,6 +109,9 @@ def main():
         else:
             raise SystemExit("no DDS match with the node within 20 s:\n" + open(log.name).read())
 
+        # The latest camera_info serves every frame: one ahead of the frames.
+        w_info.write(m.camera_info(m.Header(stamp=m.Time(sec=99, nanosec=0), frame_id="camera")))
+        time.sleep(0.2)
         expected_ok, expected_fail = set(), {}
         frames = 3
         for f in range(frames):
