@@ -15,6 +15,7 @@ pub mod model;
 pub mod msgs;
 pub mod priors;
 pub mod refine;
+pub mod replay;
 pub mod ros;
 pub mod status;
 pub mod synth;

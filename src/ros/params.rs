@@ -90,7 +90,7 @@ pub struct ParamTable {
 }
 
 /// The default weights, as shipped in `config/models/`.
-pub const DEFAULT_MODEL: &str = "config/models/georef_compact.safetensors";
+pub const DEFAULT_MODEL: &str = "config/models/georef.safetensors";
 
 fn spec(name: &str, description: &str, kind: Kind, read_only: bool, default: ParameterValue) -> Spec {
     Spec { name: name.to_string(), description: description.to_string(), kind, read_only, default }
