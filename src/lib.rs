@@ -11,3 +11,4 @@ pub mod model;
 pub mod priors;
 pub mod refine;
 pub mod status;
+pub mod train;

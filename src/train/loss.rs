@@ -1,0 +1,183 @@
+//! The release's per-step losses (all L1-type, weights 1): point matching on the
+//! prior points, rotation, translation (xy and z), size.
+
+use super::pose::{scaled_rotated, PoseBatch};
+use candle_core::{Device, Result, Tensor, D};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+/// Ground truth of a batch, with the symmetry flags the losses need.
+#[derive(Debug, Clone)]
+pub struct Target {
+    /// Ground-truth rotations (object axes as columns).
+    pub rotation: Vec<Matrix3<f64>>,
+    /// (B, 3) ground-truth translations.
+    pub translation: Tensor,
+    /// (B, 3) ground-truth sizes.
+    pub size: Tensor,
+    /// Per entry: symmetric about the object's y axis (bottle, bowl, can, and a mug
+    /// whose handle is not visible).
+    pub symmetric: Vec<bool>,
+}
+
+/// One step's losses, each a scalar tensor, and their sum.
+#[derive(Debug, Clone)]
+pub struct StepLoss {
+    /// `3·L1(R(s⊙p), R_gt(s_gt⊙p))` with the symmetry-aware R_gt.
+    pub point: Tensor,
+    /// Angular (`1 − cos θ`) for non-symmetric entries, L1 of the y columns for symmetric ones.
+    pub rot: Tensor,
+    /// L1 of the x and y translation components.
+    pub trans_xy: Tensor,
+    /// L1 of the z translation component.
+    pub trans_z: Tensor,
+    /// L1 of the size.
+    pub size: Tensor,
+    /// The sum of the above (all weights 1, as the release).
+    pub total: Tensor,
+}
+
+/// Scalar values of a [`StepLoss`], for logs and the progress bar.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LossValues {
+    /// Point matching.
+    pub point: f64,
+    /// Rotation.
+    pub rot: f64,
+    /// Translation xy.
+    pub trans_xy: f64,
+    /// Translation z.
+    pub trans_z: f64,
+    /// Size.
+    pub size: f64,
+    /// Sum.
+    pub total: f64,
+}
+
+impl StepLoss {
+    /// The values as f64 (reads the scalars back from the device).
+    pub fn values(&self) -> Result<LossValues> {
+        let f = |t: &Tensor| -> Result<f64> { Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?) };
+        Ok(LossValues {
+            point: f(&self.point)?,
+            rot: f(&self.rot)?,
+            trans_xy: f(&self.trans_xy)?,
+            trans_z: f(&self.trans_z)?,
+            size: f(&self.size)?,
+            total: f(&self.total)?,
+        })
+    }
+}
+
+impl LossValues {
+    /// Entry-wise `self + w·other`, for running means.
+    pub fn add_scaled(&mut self, other: &LossValues, w: f64) {
+        self.point += w * other.point;
+        self.rot += w * other.rot;
+        self.trans_xy += w * other.trans_xy;
+        self.trans_z += w * other.trans_z;
+        self.size += w * other.size;
+        self.total += w * other.total;
+    }
+}
+
+/// The rotation about the ground truth's y axis that brings `gt` closest to `est`
+/// (maximal `trace(estᵀ·gt·R_y(θ))`): the ground truth a y-symmetric object should
+/// be judged against. Closed form: `θ = atan2(A₂₀ − A₀₂, A₀₀ + A₂₂)`, `A = estᵀ·gt`.
+pub fn closest_symmetric(gt: &Matrix3<f64>, est: &Matrix3<f64>) -> Matrix3<f64> {
+    let a = est.transpose() * gt;
+    let theta = (a[(2, 0)] - a[(0, 2)]).atan2(a[(0, 0)] + a[(2, 2)]);
+    gt * Rotation3::from_axis_angle(&Vector3::y_axis(), theta).into_inner()
+}
+
+/// Packs rotations into a (B, 3, 3) f32 tensor.
+fn rotations_tensor(r: &[Matrix3<f64>], device: &Device) -> Result<Tensor> {
+    let v: Vec<f32> = r.iter().flat_map(|m| (0..9).map(move |k| m[(k / 3, k % 3)] as f32)).collect();
+    Tensor::from_vec(v, (r.len(), 3, 3), device)
+}
+
+/// The losses of one step's estimate `est` against `target`, on the unit-box prior
+/// points `prior_unit` (B, N, 3).
+pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor) -> Result<StepLoss> {
+    let device = est.rotation.device();
+    let b = target.rotation.len();
+    // The symmetric ground truth depends on the estimate only through a choice of
+    // angle, which carries no gradient: compute it on detached values.
+    let est_r = est.rotation.detach().to_vec3::<f32>()?;
+    let gt_r: Vec<Matrix3<f64>> = target
+        .rotation
+        .iter()
+        .zip(est_r.iter())
+        .zip(target.symmetric.iter())
+        .map(|((gt, e), &sym)| {
+            if sym {
+                closest_symmetric(gt, &Matrix3::from_fn(|i, j| e[i][j] as f64))
+            } else {
+                *gt
+            }
+        })
+        .collect();
+    let gt_rt = rotations_tensor(&gt_r, device)?;
+
+    let pred_pts = scaled_rotated(&est.rotation, &est.size, prior_unit)?;
+    let gt_pts = scaled_rotated(&gt_rt, &target.size, prior_unit)?;
+    let point = (pred_pts - gt_pts)?.abs()?.mean_all()?.affine(3.0, 0.0)?;
+
+    // Angular: 1 − cos θ = (3 − tr(Rᵀ R_gt)) / 2 (smooth at θ = 0, unlike acos).
+    let tr = (&est.rotation * &gt_rt)?.sum(D::Minus1)?.sum(D::Minus1)?;
+    let ang = tr.affine(-0.5, 1.5)?;
+    // y columns (B, 3): L1 mean over the three entries.
+    let ycol = (est.rotation.narrow(2, 1, 1)? - gt_rt.narrow(2, 1, 1)?)?.abs()?.squeeze(2)?.mean(1)?;
+    let sym: Vec<f32> = target.symmetric.iter().map(|&s| if s { 1.0 } else { 0.0 }).collect();
+    let sym = Tensor::from_vec(sym, b, device)?;
+    let rot = ((&sym * &ycol)? + (sym.affine(-1.0, 1.0)? * &ang)?)?.mean_all()?;
+
+    let dt = (&est.translation - &target.translation)?.abs()?;
+    let trans_xy = dt.narrow(1, 0, 2)?.mean_all()?;
+    let trans_z = dt.narrow(1, 2, 1)?.mean_all()?;
+    let size = (&est.size - &target.size)?.abs()?.mean_all()?;
+    let total = ((((&point + &rot)? + &trans_xy)? + &trans_z)? + &size)?;
+    Ok(StepLoss { point, rot, trans_xy, trans_z, size, total })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closest_symmetric_removes_a_spin_about_y() {
+        let gt = Rotation3::from_euler_angles(0.4, -0.3, 1.2).into_inner();
+        let spin = Rotation3::from_axis_angle(&Vector3::y_axis(), 1.9).into_inner();
+        let tilt = Rotation3::from_axis_angle(&Vector3::x_axis(), 0.05).into_inner();
+        let est = gt * spin * tilt;
+        let g = closest_symmetric(&gt, &est);
+        // Same y axis as the ground truth, and the spin is gone: only the tilt is left.
+        assert!((g.column(1) - gt.column(1)).norm() < 1e-12);
+        let left = Rotation3::from_matrix_unchecked(g.transpose() * est).angle();
+        assert!((left - 0.05).abs() < 1e-9, "{left}");
+    }
+
+    #[test]
+    fn losses_vanish_at_the_ground_truth_and_not_elsewhere() {
+        let dev = Device::Cpu;
+        let r = Rotation3::from_euler_angles(0.1, 0.7, -0.2).into_inner();
+        let t = Vector3::new(0.0, 0.1, 0.8);
+        let s = Vector3::new(0.1, 0.15, 0.1);
+        let prior = Tensor::rand(-0.5f32, 0.5, (2, 64, 3), &dev).unwrap();
+        let target = Target {
+            rotation: vec![r, r],
+            translation: Tensor::from_vec(vec![0f32, 0.1, 0.8, 0.0, 0.1, 0.8], (2, 3), &dev).unwrap(),
+            size: Tensor::from_vec(vec![0.1f32, 0.15, 0.1, 0.1, 0.15, 0.1], (2, 3), &dev).unwrap(),
+            symmetric: vec![false, true],
+        };
+        let same = PoseBatch::from_nalgebra(&[r, r], &[t, t], &[s, s], &dev).unwrap();
+        let v = step_loss(&same, &target, &prior).unwrap().values().unwrap();
+        assert!(v.total.abs() < 1e-5, "{v:?}");
+        // A spin about y costs nothing for the symmetric entry only.
+        let spun = r * Rotation3::from_axis_angle(&Vector3::y_axis(), 1.0).into_inner();
+        let sym_only = Target { symmetric: vec![true, true], ..target.clone() };
+        let est = PoseBatch::from_nalgebra(&[spun, spun], &[t, t], &[s, s], &dev).unwrap();
+        assert!(step_loss(&est, &sym_only, &prior).unwrap().values().unwrap().total.abs() < 1e-5);
+        let v = step_loss(&est, &target, &prior).unwrap().values().unwrap();
+        assert!(v.rot > 0.1 && v.point > 0.01, "{v:?}");
+    }
+}

@@ -1,0 +1,8 @@
+//! Training GeoReF: data on the fly from synthetic views of the train instances,
+//! the release's losses over four detached refinement steps, AdamW with a
+//! warm-up + flat + cosine schedule, resumable checkpoints.
+
+pub mod loss;
+pub mod noise;
+pub mod optim;
+pub mod pose;
