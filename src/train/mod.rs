@@ -6,3 +6,6 @@ pub mod loss;
 pub mod noise;
 pub mod optim;
 pub mod pose;
+pub mod batch;
+pub mod trainer;
+pub mod checkpoint;
