@@ -1,10 +1,201 @@
-//! PLACEHOLDER: replaced by the work that owns this subcommand.
+//! `georef plot`: the pictures of the training work — metrics over refinement
+//! iterations, training/held-out loss curves, and detections before/after.
+
+use anyhow::{bail, Context};
+use georef::eval::{Metrics, METRIC_NAMES};
+use georef::train::log::{self, LogRecord};
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
 
 /// Arguments of this subcommand.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    what: What,
+}
+
+#[derive(clap::Subcommand)]
+enum What {
+    /// Metrics after each refinement iteration (JSON files of `georef eval --json`).
+    Metrics {
+        /// Metrics of the initial poses.
+        #[arg(long)]
+        initial: PathBuf,
+        /// Metrics after iterations 1, 2, … in order.
+        #[arg(long, num_args = 1.., required = true)]
+        iterations: Vec<PathBuf>,
+        /// Metrics of the ICP baseline, drawn as dashed reference lines.
+        #[arg(long)]
+        icp: Option<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Loss curves of a training run (its `log.jsonl`).
+    Losses {
+        /// The training log.
+        #[arg(long)]
+        log: PathBuf,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
 
 /// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.what {
+        What::Metrics { initial, iterations, icp, out } => {
+            let read = |p: &Path| -> anyhow::Result<Metrics> {
+                let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+                serde_json::from_str(&text).with_context(|| format!("{} is not a metrics JSON file", p.display()))
+            };
+            let mut stages = vec![read(&initial)?];
+            for p in &iterations {
+                stages.push(read(p)?);
+            }
+            let icp = icp.as_deref().map(read).transpose()?;
+            plot_metrics(&stages, icp.as_ref(), &out)?;
+        }
+        What::Losses { log: path, out } => {
+            let records = log::read(&path).with_context(|| format!("reading {}", path.display()))?;
+            plot_losses(&records, &out)?;
+        }
+    }
+    Ok(())
+}
+
+/// The metrics drawn, with their JSON names.
+const SHOWN: [(&str, &str); 6] = [
+    ("IoU50", "iou50"),
+    ("IoU75", "iou75"),
+    ("5°2cm", "5deg2cm"),
+    ("5°5cm", "5deg5cm"),
+    ("10°2cm", "10deg2cm"),
+    ("10°5cm", "10deg5cm"),
+];
+
+fn metric(m: &Metrics, key: &str) -> f64 {
+    let v = m.mean.values();
+    let i = METRIC_NAMES.iter().position(|n| *n == key).unwrap_or(0);
+    v[i]
+}
+
+fn palette(i: usize) -> RGBColor {
+    const C: [RGBColor; 6] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+    ];
+    C[i % C.len()]
+}
+
+/// Mean metrics over stages 0 (initial) … n, ICP as dashed horizontal lines.
+fn plot_metrics(stages: &[Metrics], icp: Option<&Metrics>, out: &Path) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(out, (900, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let last = (stages.len() - 1) as f64;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("NOCS metrics over GeoReF iterations (mean of 6 categories)", ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .right_y_label_area_size(10)
+        .build_cartesian_2d(-0.2f64..last + 1.3, 0f64..100f64)?;
+    chart
+        .configure_mesh()
+        .x_desc("iteration (0 = initial pose)")
+        .y_desc("mAP (%)")
+        .x_labels(stages.len())
+        .x_label_formatter(&|x| if (x - x.round()).abs() < 1e-6 && *x >= 0.0 && *x <= last { format!("{x:.0}") } else { String::new() })
+        .draw()?;
+    for (i, (label, key)) in SHOWN.iter().enumerate() {
+        let col = palette(i);
+        let pts: Vec<(f64, f64)> = stages.iter().enumerate().map(|(k, m)| (k as f64, metric(m, key))).collect();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))?
+            .label(*label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2)));
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, col.filled())))?;
+        if let Some(icp) = icp {
+            let v = metric(icp, key);
+            chart.draw_series(DashedLineSeries::new(vec![(0.0, v), (last, v)], 6, 4, col.stroke_width(1)))?;
+        }
+    }
+    if icp.is_some() {
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(0.0, -10.0), (0.0, -10.0)], BLACK)))?
+            .label("dashed: ICP")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 6, y), (x + 10, y), (x + 16, y)], BLACK.stroke_width(1)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// Training loss (final step, per record) and held-out loss and 5°2cm over iterations.
+fn plot_losses(records: &[LogRecord], out: &Path) -> anyhow::Result<()> {
+    let mut train = Vec::new();
+    let mut held = Vec::new();
+    let mut acc = Vec::new();
+    for r in records {
+        match r {
+            LogRecord::Train { iteration, loss, .. } => {
+                if let Some(l) = loss.last() {
+                    train.push((*iteration as f64, l.total));
+                }
+            }
+            LogRecord::Eval { iteration, report, .. } => {
+                held.push((*iteration as f64, report.score()));
+                if let Some(a) = report.within_5deg_2cm.last() {
+                    acc.push((*iteration as f64, 100.0 * a));
+                }
+            }
+        }
+    }
+    if train.is_empty() {
+        bail!("the log has no training records");
+    }
+    let x_max = train.iter().chain(&held).map(|p| p.0).fold(1.0, f64::max);
+    let y_max = train.iter().chain(&held).map(|p| p.1).fold(0.0, f64::max).max(1e-3) * 1.05;
+    let root = BitMapBackend::new(out, (900, 700)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let (top, bottom) = root.split_vertically(420);
+    let mut chart = ChartBuilder::on(&top)
+        .caption("Training loss (sum over the loss terms, last refinement step)", ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0f64..x_max, 0f64..y_max)?;
+    chart.configure_mesh().x_desc("iteration").y_desc("loss").draw()?;
+    chart
+        .draw_series(LineSeries::new(train, palette(0).stroke_width(1)))?
+        .label("train (mean since previous record)")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], palette(0).stroke_width(2)));
+    chart
+        .draw_series(LineSeries::new(held.clone(), palette(3).stroke_width(2)))?
+        .label("held-out synthetic set (train instances, unseen views)")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], palette(3).stroke_width(2)));
+    chart.draw_series(held.iter().map(|&p| Circle::new(p, 3, palette(3).filled())))?;
+    chart.configure_series_labels().background_style(WHITE.mix(0.9)).border_style(BLACK).draw()?;
+
+    let mut c2 = ChartBuilder::on(&bottom)
+        .caption("Held-out 5°2cm after the last step (%)", ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0f64..x_max, 0f64..100f64)?;
+    c2.configure_mesh().x_desc("iteration").y_desc("%").draw()?;
+    c2.draw_series(LineSeries::new(acc.clone(), palette(2).stroke_width(2)))?;
+    c2.draw_series(acc.iter().map(|&p| Circle::new(p, 3, palette(2).filled())))?;
+    root.present()?;
+    Ok(())
 }

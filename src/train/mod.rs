@@ -9,3 +9,4 @@ pub mod pose;
 pub mod batch;
 pub mod trainer;
 pub mod checkpoint;
+pub mod log;
