@@ -10,3 +10,4 @@ pub mod batch;
 pub mod trainer;
 pub mod checkpoint;
 pub mod log;
+pub mod run;

@@ -144,18 +144,10 @@ pub struct HeldOut {
 }
 
 impl HeldOut {
-    /// `count` samples from `source` with initial poses from `noise`, all from `seed`
-    /// (use a seed no training iteration uses).
-    pub fn draw(source: &dyn SampleSource, noise: &InitNoise, count: usize, seed: u64) -> anyhow::Result<HeldOut> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut samples = Vec::with_capacity(count);
-        let mut initial = Vec::with_capacity(count);
-        for _ in 0..count {
-            let s = source.draw(&mut rng)?;
-            initial.push(noise.sample(&s.gt, &mut rng));
-            samples.push(s);
-        }
-        Ok(HeldOut { samples, initial, seed })
+    /// A set of samples with their initial poses; `seed` fixes the ball sampling.
+    pub fn new(pairs: Vec<(Sample, PoseEstimate)>, seed: u64) -> HeldOut {
+        let (samples, initial) = pairs.into_iter().unzip();
+        HeldOut { samples, initial, seed }
     }
 
     /// Samples in the set.
