@@ -8,8 +8,10 @@
 
 pub mod eval;
 pub mod geometry;
+pub mod icp;
 pub mod model;
 pub mod priors;
 pub mod refine;
 pub mod status;
+pub mod synth;
 pub mod train;

@@ -11,3 +11,4 @@ pub mod trainer;
 pub mod checkpoint;
 pub mod log;
 pub mod run;
+pub mod data;
