@@ -12,3 +12,4 @@ pub mod checkpoint;
 pub mod log;
 pub mod run;
 pub mod data;
+pub mod init;
