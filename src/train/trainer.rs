@@ -247,3 +247,13 @@ pub fn evaluate<N: Network + ?Sized>(
     }
     Ok(rep)
 }
+
+impl Network for crate::model::GeoRef {
+    fn forward_train(&self, obs: &Tensor, prior: &Tensor, size: &Tensor) -> candle_core::Result<HeadOutputs> {
+        crate::model::GeoRef::forward_train(self, obs, prior, size)
+    }
+
+    fn num_points(&self) -> usize {
+        self.config().num_points()
+    }
+}
