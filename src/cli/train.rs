@@ -13,7 +13,7 @@ use georef::train::init::initialize;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
 use georef::train::run::{last_dir, run as run_training, RunOptions};
-use georef::train::trainer::{HeldOut, TrainConfig};
+use georef::train::trainer::{HeldOut, Inference, StepSampling, TrainConfig};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -56,6 +56,10 @@ pub struct Args {
     /// Iterations over which the step count grows from 1 to `--steps`.
     #[arg(long, default_value_t = 500)]
     step_warmup: u64,
+    /// Back-propagate every unrolled step (`all`, the release) or one random step
+    /// per iteration (`one`, about a quarter of the cost).
+    #[arg(long, value_enum, default_value = "all")]
+    step_sampling: StepSampling,
     /// Initial-pose noise: `widened` (covers SPD-like errors) or `release`.
     #[arg(long, default_value = "widened")]
     noise: String,
@@ -66,7 +70,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1200)]
     max_points: usize,
     /// Frames of the held-out set (train instances, other seed, SPD-like initial poses).
-    #[arg(long, default_value_t = 24)]
+    #[arg(long, default_value_t = 12)]
     held_out_frames: u64,
     /// Checkpoint and evaluate at least this often (minutes of wall time).
     #[arg(long, default_value_t = 5.0)]
@@ -115,6 +119,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         iterations: args.iterations,
         steps: args.steps,
         step_warmup: args.step_warmup,
+        step_sampling: args.step_sampling,
         schedule: Schedule {
             base: args.lr,
             warmup: args.warmup,
@@ -176,7 +181,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eval_chunk: cfg.batch.max(16),
         progress: std::io::stderr().is_terminal(),
     };
-    let end = run_training(&net, &varmap, &model_cfg, &mut opt, state, &source, &held, &priors, &opts, &device)?;
+    let eval_net = || -> anyhow::Result<Inference> { Ok(Inference(GeoRef::from_varmap(&model_cfg, &varmap, &device)?)) };
+    let end = run_training(&net, &eval_net, &varmap, &model_cfg, &mut opt, state, &source, &held, &priors, &opts, &device)?;
     tracing::info!(
         iteration = end.iteration,
         best_iteration = end.best_iteration,

@@ -5,7 +5,8 @@ use super::checkpoint::{self, RunState};
 use super::log::{self, LogRecord};
 use super::loss::LossValues;
 use super::optim::AdamW;
-use super::trainer::{draw_batch, evaluate, train_step, HeldOut, Network, SampleSource};
+use super::trainer::{draw_batch, evaluate, iteration_rng, train_step, HeldOut, Network, SampleSource, StepSampling};
+use rand::Rng;
 use crate::priors::Priors;
 use anyhow::Context;
 use candle_core::Device;
@@ -46,8 +47,9 @@ pub fn best_dir(out: &std::path::Path) -> PathBuf {
 /// Trains `net` (whose variables are `varmap`) from `state` (fresh or resumed) until
 /// `state.train.iterations` or the wall-time limit; returns the final state.
 #[allow(clippy::too_many_arguments)]
-pub fn run<N: Network, C: serde::Serialize>(
+pub fn run<N: Network, E: Network, C: serde::Serialize>(
     net: &N,
+    eval_net: &dyn Fn() -> anyhow::Result<E>,
     varmap: &VarMap,
     model_config: &C,
     opt: &mut AdamW,
@@ -76,7 +78,7 @@ pub fn run<N: Network, C: serde::Serialize>(
     let mut window_len = 0u64;
 
     let checkpoint = |state: &mut RunState, opt: &AdamW| -> anyhow::Result<()> {
-        let report = evaluate(net, held, priors, cfg.steps, opts.eval_chunk, cfg.fx, cfg.fy, device)?;
+        let report = evaluate(&eval_net()?, held, priors, cfg.steps, opts.eval_chunk, cfg.fx, cfg.fy, device)?;
         let score = report.score();
         let best = score < state.best_score;
         if best {
@@ -107,7 +109,12 @@ pub fn run<N: Network, C: serde::Serialize>(
         let steps = cfg.steps_at(it);
         let lr = cfg.schedule.lr(it);
         let batch = draw_batch(&cfg, source, priors, n, it, device)?;
-        let values = train_step(net, opt, &batch, steps, lr, cfg.fx, cfg.fy)?;
+        let first_grad = match cfg.step_sampling {
+            StepSampling::All => 0,
+            // A stream of its own, so the choice does not shift the batch's randomness.
+            StepSampling::One => iteration_rng(cfg.seed ^ 0x57e9, it).random_range(0..steps),
+        };
+        let values = train_step(net, opt, &batch, steps, first_grad, lr, cfg.fx, cfg.fy)?;
         drop(batch);
         if values.iter().any(|v| !v.total.is_finite()) {
             anyhow::bail!("the loss became non-finite at iteration {it}: {values:?}");

@@ -42,6 +42,8 @@ pub struct TrainConfig {
     pub steps: usize,
     /// Iterations over which the step count grows linearly from 1 to `steps`.
     pub step_warmup: u64,
+    /// Which of the unrolled steps are back-propagated.
+    pub step_sampling: StepSampling,
     /// The learning-rate schedule.
     pub schedule: Schedule,
     /// The initial-pose distribution.
@@ -52,6 +54,20 @@ pub struct TrainConfig {
     pub fx: f64,
     /// See `fx`.
     pub fy: f64,
+}
+
+/// Which refinement steps of an iteration carry gradients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum StepSampling {
+    /// The release: all steps, each step's loss back-propagated.
+    All,
+    /// One step per sample batch, drawn uniformly among the unrolled ones; the steps
+    /// before it run without gradients. Since the estimate is detached between steps,
+    /// each step's gradient depends only on its own forward pass, so this is an
+    /// unbiased estimate of the release's gradient (up to the factor of the step
+    /// count) at about a quarter of the back-propagation cost.
+    One,
 }
 
 impl TrainConfig {
@@ -83,20 +99,41 @@ pub fn unroll<N: Network + ?Sized>(
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<(Tensor, Vec<LossValues>, Vec<PoseBatch>)> {
+    unroll_from(net, batch, steps, 0, fx, fy)
+}
+
+/// [`unroll`] where only the steps from index `first_grad` on enter the returned
+/// loss; the earlier ones are run and reported but their outputs are detached at
+/// once, so their graphs are freed immediately.
+pub fn unroll_from<N: Network + ?Sized>(
+    net: &N,
+    batch: &Batch,
+    steps: usize,
+    first_grad: usize,
+    fx: f64,
+    fy: f64,
+) -> candle_core::Result<(Tensor, Vec<LossValues>, Vec<PoseBatch>)> {
     let mut pose = batch.initial.clone();
     let mut total: Option<Tensor> = None;
     let mut values = Vec::with_capacity(steps);
     let mut poses = Vec::with_capacity(steps);
-    for _ in 0..steps {
+    for step in 0..steps {
         let (obs, prior) = focalize(&pose, &batch.observed, &batch.prior_unit)?;
         let out = net.forward_train(&obs, &prior, &pose.size)?;
+        let out = if step < first_grad {
+            HeadOutputs { rot6d: out.rot6d.detach(), dt: out.dt.detach(), ds: out.ds.detach() }
+        } else {
+            out
+        };
         let next = apply_update(&pose, &out, fx, fy)?;
         let l = step_loss(&next, &batch.target, &batch.prior_unit)?;
         values.push(l.values()?);
-        total = Some(match total {
-            None => l.total,
-            Some(t) => (t + l.total)?,
-        });
+        if step >= first_grad {
+            total = Some(match total {
+                None => l.total,
+                Some(t) => (t + l.total)?,
+            });
+        }
         // Detaching here is the release's recipe; it also means each step's graph is
         // independent, so the summed loss back-propagates every step's own loss.
         pose = next.detach();
@@ -106,17 +143,20 @@ pub fn unroll<N: Network + ?Sized>(
     Ok((total, values, poses))
 }
 
-/// One optimisation step on `batch`: returns the per-step loss values.
+/// One optimisation step on `batch` with `steps` refinement steps, of which those
+/// from index `first_grad` on are back-propagated: returns the per-step loss values.
+#[allow(clippy::too_many_arguments)]
 pub fn train_step<N: Network + ?Sized>(
     net: &N,
     opt: &mut AdamW,
     batch: &Batch,
     steps: usize,
+    first_grad: usize,
     lr: f64,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<Vec<LossValues>> {
-    let (total, values, _) = unroll(net, batch, steps, fx, fy)?;
+    let (total, values, _) = unroll_from(net, batch, steps, first_grad, fx, fy)?;
     let grads = total.backward()?;
     opt.step(&grads, lr)?;
     Ok(values)
@@ -246,6 +286,20 @@ pub fn evaluate<N: Network + ?Sized>(
         }
     }
     Ok(rep)
+}
+
+/// A network evaluated on its fast inference path (no gradients): for held-out
+/// evaluation, where the differentiable path would only cost time.
+pub struct Inference(pub crate::model::GeoRef);
+
+impl Network for Inference {
+    fn forward_train(&self, obs: &Tensor, prior: &Tensor, size: &Tensor) -> candle_core::Result<HeadOutputs> {
+        self.0.forward(obs, prior, size)
+    }
+
+    fn num_points(&self) -> usize {
+        self.0.config().num_points()
+    }
 }
 
 impl Network for crate::model::GeoRef {
