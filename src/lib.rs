@@ -20,3 +20,4 @@ pub mod replay;
 pub mod ros;
 pub mod status;
 pub mod synth;
+pub mod train;
