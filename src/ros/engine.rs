@@ -62,7 +62,11 @@ impl ParamEffects for EngineEffects {
             if have < needed {
                 return Err(format!("{path} has {have} points; the network needs at least {needed}"));
             }
-            *self.refiner.write().unwrap_or_else(|e| e.into_inner()).priors_mut() = trial;
+            self.refiner
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .set_prior(category, Path::new(path))
+                .map_err(|e| e.to_string())?;
             return Ok(());
         }
         if name == "model_path" {
@@ -76,7 +80,7 @@ impl ParamEffects for EngineEffects {
                     model.config().num_points()
                 ));
             }
-            let priors = std::mem::replace(r.priors_mut(), Priors::empty());
+            let priors = r.priors();
             *r = GeoRefRefiner::new(model, priors, Device::Cpu);
         }
         Ok(())
