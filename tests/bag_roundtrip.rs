@@ -199,14 +199,22 @@ fn copy_preserves_channels_and_bytes() {
     let b = dir.path().join("b.mcap");
     write_sample_bag(&a);
     let mut w = BagWriter::create(&b).unwrap();
+    // Typed writes before and after the copies: the id spaces must not collide.
+    w.write("/extra", 0, &header(9)).unwrap();
     for m in BagReader::open(&a).unwrap() {
         w.copy(&m.unwrap()).unwrap();
     }
+    w.write("/extra", 99, &header(10)).unwrap();
+    w.write("/georef/raw_cloud", 100, &cloud(1, false)).unwrap();
+    assert!(w.write("/georef/raw_cloud", 101, &header(1)).is_err(), "one topic, one type");
     w.finish().unwrap();
     let ra: Vec<_> = BagReader::open(&a).unwrap().map(Result::unwrap).collect();
     let rb: Vec<_> = BagReader::open(&b).unwrap().map(Result::unwrap).collect();
-    assert_eq!(ra.len(), rb.len());
-    for (x, y) in ra.iter().zip(&rb) {
+    assert_eq!(rb.len(), ra.len() + 3);
+    assert_eq!(rb[0].decode::<Header>().unwrap(), header(9));
+    assert_eq!(rb[rb.len() - 2].decode::<Header>().unwrap(), header(10));
+    let rb = &rb[1..rb.len() - 2];
+    for (x, y) in ra.iter().zip(rb) {
         assert_eq!((x.topic(), x.schema_name(), x.log_time(), x.data()), (y.topic(), y.schema_name(), y.log_time(), y.data()));
         assert_eq!(x.metadata(), y.metadata());
     }

@@ -19,7 +19,7 @@ mod writer;
 
 pub use qos::{Durability, History, Qos, Reliability};
 pub use reader::{BagMessage, BagReader, DEFAULT_RECORD_LIMIT};
-pub use writer::BagWriter;
+pub use writer::{BagWriter, DEFAULT_CHUNK_SIZE};
 
 /// The MCAP profile of ROS 2 bags.
 pub const PROFILE: &str = "ros2";

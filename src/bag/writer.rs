@@ -7,6 +7,9 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
+/// The chunk size rosbag2's MCAP storage uses by default (768 KiB).
+pub const DEFAULT_CHUNK_SIZE: u64 = 768 * 1024;
+
 struct ChannelInfo {
     id: u16,
     type_name: String,
@@ -35,10 +38,17 @@ impl BagWriter<BufWriter<File>> {
 impl<W: Write + Seek> BagWriter<W> {
     /// Starts a bag on any seekable sink (profile `ros2`, zstd chunks).
     pub fn new(sink: W) -> Result<Self, BagError> {
+        Self::with_chunk_size(sink, DEFAULT_CHUNK_SIZE)
+    }
+
+    /// Starts a bag whose chunks close after about `chunk_size` bytes: smaller chunks
+    /// lose less of a file cut short (a reader can only use complete chunks).
+    pub fn with_chunk_size(sink: W, chunk_size: u64) -> Result<Self, BagError> {
         let inner = mcap::WriteOptions::new()
             .profile(PROFILE)
             .library(concat!("georef ", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(chunk_size.max(1)))
             .create(sink)?;
         Ok(BagWriter { inner, channels: HashMap::new(), schemas: HashMap::new() })
     }
@@ -99,9 +109,36 @@ impl<W: Write + Seek> BagWriter<W> {
     }
 
     /// Copies a message read from another bag unchanged: same topic, schema, encoding,
-    /// channel metadata, times and bytes (messages of any type or encoding).
+    /// channel metadata, times, sequence and bytes (messages of any type or encoding).
+    /// Channels get this bag's own ids, so copies mix freely with typed writes.
     pub fn copy(&mut self, msg: &BagMessage) -> Result<(), BagError> {
-        self.inner.write(msg.raw())?;
+        let raw = msg.raw();
+        let channel = &raw.channel;
+        let type_name = msg.schema_name().to_string();
+        if let Some(existing) = self.channels.get(&channel.topic) {
+            if existing.type_name != type_name {
+                return Err(BagError::TopicTypeClash {
+                    topic: channel.topic.clone(),
+                    existing: existing.type_name.clone(),
+                    new: type_name,
+                });
+            }
+        } else {
+            let schema_id = match &channel.schema {
+                Some(schema) => self.inner.add_schema(&schema.name, &schema.encoding, &schema.data)?,
+                None => 0,
+            };
+            let id = self.inner.add_channel(schema_id, &channel.topic, &channel.message_encoding, &channel.metadata)?;
+            self.channels.insert(channel.topic.clone(), ChannelInfo { id, type_name, sequence: 0 });
+        }
+        let id = self.channels[&channel.topic].id;
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence: raw.sequence,
+            log_time: raw.log_time,
+            publish_time: raw.publish_time,
+        };
+        self.inner.write_to_known_channel(&header, &raw.data)?;
         Ok(())
     }
 
