@@ -6,6 +6,7 @@ mod bag_support;
 
 use candle_core::Device;
 use georef::bag::{BagMessage, BagReader, BagWriter};
+use georef::icp::{IcpConfig, IcpRefiner};
 use georef::frame::{
     detection_message, ground_truth_message, parse_detection, GroundTruthObject, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS,
     TOPIC_GROUND_TRUTH, TOPIC_MARKERS, TOPIC_OBJECT_CLOUDS, TOPIC_REFINED, TOPIC_STATUS,
@@ -178,6 +179,15 @@ fn replay_refines_every_detection_and_output_decodes_in_python() {
     std::fs::write(&json_path, serde_json::to_string(&expected).unwrap()).unwrap();
     let out = bag_support::run_python("bag_check.py", &[&output, &json_path]);
     assert!(out.contains(&format!("{} messages", msgs.len())), "{out}");
+
+    // The ICP baseline through the same path: it moves the noisy initial poses enough
+    // that the metrics rows differ, so the rows do score each iteration's poses.
+    let icp = IcpRefiner::new(&Priors::load_dir(&Priors::shipped_dir()).unwrap(), IcpConfig::default());
+    let icp_out = dir.path().join("icp.mcap");
+    let s = replay(&input, &icp_out, &icp, &options(), &mut |_, _| {}).unwrap();
+    assert_eq!(s.count(StatusCode::Ok), detections as u64, "{}", s.report());
+    let rows = s.metrics.as_ref().unwrap();
+    assert_ne!(rows[0].1.mean, rows[2].1.mean, "ICP changed nothing?\n{}", s.report());
 }
 
 /// Every malformed input of the issue in one bag: each becomes statuses with reasons
@@ -245,6 +255,7 @@ fn malformed_inputs_become_statuses_not_crashes() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{stdout}");
     assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
     for word in ["ok ", "no_camera_info", "WARNING: the input bag is damaged", "iteration 1"] {
         assert!(stdout.contains(word), "{word} missing from:\n{stdout}");

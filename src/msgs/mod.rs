@@ -228,12 +228,14 @@ pub(crate) mod big_array {
     }
 }
 
-/// Implements [`RosMessage`] for a type with the given definition static.
+/// Implements [`RosMessage`] (and ros2-client's marker trait, so the node can publish
+/// and subscribe the type directly) for a type with the given definition static.
 macro_rules! ros_message {
     ($ty:ty, $def:expr) => {
         impl $crate::msgs::RosMessage for $ty {
             const DEFINITION: &'static $crate::msgs::Definition = &$def;
         }
+        impl ros2_client::Message for $ty {}
     };
 }
 pub(crate) use ros_message;
