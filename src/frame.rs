@@ -76,6 +76,18 @@ pub struct Frame {
     pub failures: Vec<Failure>,
 }
 
+impl Frame {
+    /// The frame with every detection turned into a failure with `code` (e.g. the
+    /// node's [`StatusCode::Dropped`] under overload), so it still gets its statuses.
+    pub fn into_failed(mut self, code: StatusCode, reason: &str) -> Frame {
+        let failed = self.detections.drain(..).map(|d| Failure { id: d.id, class: d.class, code, reason: reason.to_string() });
+        let mut failures: Vec<Failure> = failed.collect();
+        failures.append(&mut self.failures);
+        self.scores.clear();
+        Frame { failures, ..self }
+    }
+}
+
 /// The fields georef reads from a Detection3D.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ParsedDetection {
@@ -650,6 +662,11 @@ mod tests {
         assert_eq!(out.markers.markers.len(), 2);
         assert_eq!(out.markers.markers[0].action, Marker::DELETEALL);
         assert_eq!(out.markers.markers[1].points.len(), 24);
+        let dropped = frame.into_failed(StatusCode::Dropped, "overload");
+        let out = frame_outputs(&dropped, &[], std::time::Duration::ZERO);
+        let s: Vec<(&str, u8)> = out.statuses.iter().map(|s| (s.id.as_str(), s.code)).collect();
+        assert_eq!(s, vec![("a", 9), ("b", 9), ("orphan", StatusCode::NoDetection as u8)]);
+        assert!(out.refined.detections.is_empty());
     }
 
     #[test]

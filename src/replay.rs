@@ -4,7 +4,8 @@
 //! frames and, when ground truth is present, the few numbers per detection the metrics
 //! need. Every input message is copied to the output; each frame adds
 //! `/georef/refined`, one `/georef/status` per detection and `/georef/markers`, logged
-//! at the log time of the input message that completed the frame.
+//! at the log time of the input message that completed the frame. Input messages on
+//! those three topics (a bag that was replayed before) are replaced, not copied.
 
 use crate::bag::{BagError, BagMessage, BagReader, BagWriter};
 use crate::eval::{evaluate, FrameEval, GroundTruth, Metrics, Prediction};
@@ -45,8 +46,10 @@ impl Default for ReplayOptions {
 /// What a replay did.
 #[derive(Debug, Default)]
 pub struct ReplaySummary {
-    /// Input messages read (and copied).
+    /// Input messages read (all copied, except those counted in `replaced`).
     pub messages: u64,
+    /// Input messages on the output topics (from an earlier replay), left out of the output.
+    pub replaced: u64,
     /// Frames handed to the refiner (with at least one refinable detection).
     pub frames_refined: u64,
     /// Statuses written, per code.
@@ -80,6 +83,9 @@ impl ReplaySummary {
             if n > 0 {
                 let _ = writeln!(s, "  {:<16} {n}", code.name());
             }
+        }
+        if self.replaced > 0 {
+            let _ = writeln!(s, "{} messages of an earlier run's output topics replaced", self.replaced);
         }
         if self.undecodable > 0 {
             let _ = writeln!(s, "{} input messages could not be decoded:", self.undecodable);
@@ -231,6 +237,11 @@ impl Run<'_> {
                 }
                 Err(e) => self.problem(&msg, e),
             },
+            // Outputs of an earlier run are replaced by this run's, not duplicated.
+            TOPIC_REFINED | TOPIC_STATUS | TOPIC_MARKERS => {
+                self.summary.replaced += 1;
+                return Ok(());
+            }
             _ => {}
         }
         self.out.copy(&msg)?;

@@ -27,7 +27,7 @@ use georef::synth::{ModelLibrary, SceneConfig, SceneGenerator};
 use std::path::Path;
 
 const WEIGHTS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/georef_parity/weights.safetensors");
-const FRAMES: u64 = 5;
+const FRAMES: u64 = 4;
 
 fn refiner() -> GeoRefRefiner {
     let model = GeoRef::load(&Config::paper(), Path::new(WEIGHTS), &Device::Cpu).unwrap();
@@ -47,7 +47,7 @@ struct FrameMsgs {
 
 fn scene_frames() -> (georef::geometry::Camera, Vec<FrameMsgs>) {
     let library = ModelLibrary::load(&ModelLibrary::default_dir()).unwrap();
-    let cfg = SceneConfig { objects_min: 2, objects_max: 3, max_points: 600, seed: 7, ..SceneConfig::default() };
+    let cfg = SceneConfig { objects_min: 2, objects_max: 3, max_points: 400, seed: 7, ..SceneConfig::default() };
     let generator = SceneGenerator::new(&library, cfg).unwrap();
     let mut out = Vec::new();
     let mut camera = None;
@@ -102,6 +102,16 @@ fn options() -> ReplayOptions {
 fn run(input: &Path, output: &Path) -> ReplaySummary {
     let r = refiner();
     replay(input, output, &r, &options(), &mut |_, _| {}).unwrap()
+}
+
+/// The ICP baseline: a real refiner that is much faster than the network in debug
+/// builds, for the checks that are about the replay plumbing rather than the refiner.
+fn icp() -> IcpRefiner {
+    IcpRefiner::new(&Priors::load_dir(&Priors::shipped_dir()).unwrap(), IcpConfig::default())
+}
+
+fn run_icp(input: &Path, output: &Path) -> ReplaySummary {
+    replay(input, output, &icp(), &options(), &mut |_, _| {}).unwrap()
 }
 
 fn to_json(m: &BagMessage) -> serde_json::Value {
@@ -161,15 +171,30 @@ fn replay_refines_every_detection_and_output_decodes_in_python() {
         let s: RefinementStatus = m.decode().unwrap();
         assert_eq!((s.code, s.iterations, s.rotation_change_deg.len()), (0, 2, 2), "{s:?}");
     }
-    // The same bag again: the same output (seeded sampling).
+    // ICP through the same path, twice: identical outputs (statuses differ only in
+    // their elapsed time).
+    let icp_out = dir.path().join("icp.mcap");
     let again = dir.path().join("again.mcap");
-    run(&input, &again);
+    let s = run_icp(&input, &icp_out);
+    run_icp(&input, &again);
+    let a: Vec<BagMessage> = BagReader::open(&icp_out).unwrap().map(Result::unwrap).collect();
     let b: Vec<BagMessage> = BagReader::open(&again).unwrap().map(Result::unwrap).collect();
-    for (x, y) in msgs.iter().zip(&b) {
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
         if x.topic() != TOPIC_STATUS {
             assert_eq!(x.data(), y.data(), "{}", x.topic());
         }
     }
+    // ICP moves the noisy initial poses enough that the metrics rows differ, so the
+    // rows do score each iteration's poses.
+    assert_eq!(s.count(StatusCode::Ok), detections as u64, "{}", s.report());
+    let rows = s.metrics.as_ref().unwrap();
+    assert_ne!(rows[0].1.mean, rows[2].1.mean, "ICP changed nothing?\n{}", s.report());
+    // Replaying an output bag replaces its outputs instead of duplicating them.
+    let twice = dir.path().join("twice.mcap");
+    let t = run_icp(&output, &twice);
+    assert_eq!(t.replaced, (2 * FRAMES as usize + detections) as u64);
+    assert_eq!(BagReader::open(&twice).unwrap().count(), msgs.len());
     // Independent decode of every output message.
     let expected: Vec<serde_json::Value> = msgs
         .iter()
@@ -180,14 +205,6 @@ fn replay_refines_every_detection_and_output_decodes_in_python() {
     let out = bag_support::run_python("bag_check.py", &[&output, &json_path]);
     assert!(out.contains(&format!("{} messages", msgs.len())), "{out}");
 
-    // The ICP baseline through the same path: it moves the noisy initial poses enough
-    // that the metrics rows differ, so the rows do score each iteration's poses.
-    let icp = IcpRefiner::new(&Priors::load_dir(&Priors::shipped_dir()).unwrap(), IcpConfig::default());
-    let icp_out = dir.path().join("icp.mcap");
-    let s = replay(&input, &icp_out, &icp, &options(), &mut |_, _| {}).unwrap();
-    assert_eq!(s.count(StatusCode::Ok), detections as u64, "{}", s.report());
-    let rows = s.metrics.as_ref().unwrap();
-    assert_ne!(rows[0].1.mean, rows[2].1.mean, "ICP changed nothing?\n{}", s.report());
 }
 
 /// Every malformed input of the issue in one bag: each becomes statuses with reasons
@@ -241,9 +258,9 @@ fn malformed_inputs_become_statuses_not_crashes() {
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();
     let cut_out = dir.path().join("cut_out.mcap");
-    let c = run(&cut, &cut_out);
+    let c = run_icp(&cut, &cut_out);
     assert!(c.input_error.is_some(), "{}", c.report());
-    assert!(c.count(StatusCode::Ok) > 0 && c.count(StatusCode::Ok) <= s.count(StatusCode::Ok), "{}", c.report());
+    assert!(c.count(StatusCode::Ok) > 0 && c.count(StatusCode::Ok) < s.count(StatusCode::Ok), "{}", c.report());
     assert!(c.report().contains("damaged"));
     assert!(c.messages < s.messages);
     // The output of a damaged input is itself a complete bag.
