@@ -6,15 +6,11 @@ use std::process::{Command, Output};
 
 use georef::bag::BagWriter;
 use georef::eval::bag::frames_from_bag;
-use georef::eval::detections::ground_truth_detection;
-use georef::eval::GroundTruth;
-use georef::geometry::{Category, PoseEstimate};
+use georef::frame::{detection_message, ground_truth_message, GroundTruthObject};
+use georef::geometry::PoseEstimate;
 use georef::msgs::builtin_interfaces::Time;
-use georef::msgs::geometry_msgs::{Pose, PoseWithCovariance, Vector3 as RosVector3};
 use georef::msgs::std_msgs::Header;
-use georef::msgs::vision_msgs::{
-    BoundingBox3D, Detection3D, Detection3DArray, ObjectHypothesis, ObjectHypothesisWithPose,
-};
+use georef::msgs::vision_msgs::{Detection3D, Detection3DArray};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde_json::Value;
 
@@ -39,29 +35,7 @@ fn turned(deg: f64) -> Matrix3<f64> {
 
 /// A detection the way the refiner publishes one.
 fn detection(category: &str, p: &PoseEstimate, score: f64, id: &str, sec: i32) -> Detection3D {
-    let ros = Pose::from_rotation_translation(&p.rotation, &p.translation);
-    Detection3D {
-        header: header(sec),
-        results: vec![ObjectHypothesisWithPose {
-            hypothesis: ObjectHypothesis {
-                class_id: category.into(),
-                score,
-            },
-            pose: PoseWithCovariance {
-                pose: ros,
-                ..PoseWithCovariance::default()
-            },
-        }],
-        bbox: BoundingBox3D {
-            center: ros,
-            size: RosVector3 {
-                x: p.size.x,
-                y: p.size.y,
-                z: p.size.z,
-            },
-        },
-        id: id.into(),
-    }
+    detection_message(&header(sec), id, category, p, score)
 }
 
 fn array(sec: i32, detections: Vec<Detection3D>) -> Detection3DArray {
@@ -71,13 +45,24 @@ fn array(sec: i32, detections: Vec<Detection3D>) -> Detection3DArray {
     }
 }
 
-fn gt_array(sec: i32, objects: &[GroundTruth]) -> Detection3DArray {
-    let d = objects
-        .iter()
-        .enumerate()
-        .map(|(i, g)| ground_truth_detection(g, &i.to_string(), &header(sec)))
-        .collect();
-    array(sec, d)
+/// A ground-truth object; `handle_visible` only for mugs, as a converter writes it.
+fn object(class: &str, estimate: PoseEstimate, handle_visible: Option<bool>) -> GroundTruthObject {
+    GroundTruthObject {
+        id: class.into(),
+        class: class.into(),
+        estimate,
+        handle_visible,
+    }
+}
+
+fn gt_array(sec: i32, objects: &[GroundTruthObject]) -> Detection3DArray {
+    array(
+        sec,
+        objects
+            .iter()
+            .map(|o| ground_truth_message(&header(sec), o))
+            .collect(),
+    )
 }
 
 const MUG_SIZE: [f64; 3] = [0.12, 0.1, 0.06];
@@ -88,25 +73,17 @@ const CUBE: [f64; 3] = [0.1, 0.1, 0.1];
 /// low-score duplicate. Stamp 3: a can nobody predicted. Stamp 4: predictions only.
 fn write_bag(path: &Path, gt_class_at_2: &str) {
     let at_1m = |r, size| pose(r, [0.0, 0.0, 1.0], size);
-    let mug = GroundTruth {
-        category: Category::Mug,
-        pose: at_1m(Matrix3::identity(), MUG_SIZE),
-        handle_visible: false,
-    };
-    let camera = GroundTruth {
-        category: Category::Camera,
-        pose: at_1m(Matrix3::identity(), CUBE),
-        handle_visible: true,
-    };
-    let can = GroundTruth {
-        category: Category::Can,
-        pose: at_1m(Matrix3::identity(), CUBE),
-        handle_visible: true,
-    };
+    let mug = object("mug", at_1m(Matrix3::identity(), MUG_SIZE), Some(false));
+    let camera = object("camera", at_1m(Matrix3::identity(), CUBE), None);
+    let can = object("can", at_1m(Matrix3::identity(), CUBE), None);
     let mut w = BagWriter::create(path).unwrap();
     let ns = |sec: i32| sec as u64 * 1_000_000_000;
-    w.write("/georef/ground_truth", ns(1), &gt_array(1, &[mug]))
-        .unwrap();
+    w.write(
+        "/georef/ground_truth",
+        ns(1),
+        &gt_array(1, std::slice::from_ref(&mug)),
+    )
+    .unwrap();
     w.write(
         "/georef/detections",
         ns(1),
@@ -138,13 +115,13 @@ fn write_bag(path: &Path, gt_class_at_2: &str) {
     )
     .unwrap();
 
-    let mut cam_gt = gt_array(2, &[camera]);
+    let mut cam_gt = gt_array(2, std::slice::from_ref(&camera));
     cam_gt.detections[0].results[0].hypothesis.class_id = gt_class_at_2.into();
     w.write("/georef/ground_truth", ns(2), &cam_gt).unwrap();
     w.write(
         "/georef/detections",
         ns(2),
-        &array(2, vec![detection("camera", &camera.pose, 0.9, "0", 2)]),
+        &array(2, vec![detection("camera", &camera.estimate, 0.9, "0", 2)]),
     )
     .unwrap();
     w.write(
@@ -153,19 +130,23 @@ fn write_bag(path: &Path, gt_class_at_2: &str) {
         &array(
             2,
             vec![
-                detection("camera", &camera.pose, 0.9, "0", 2),
-                detection("camera", &camera.pose, 0.3, "1", 2),
+                detection("camera", &camera.estimate, 0.9, "0", 2),
+                detection("camera", &camera.estimate, 0.3, "1", 2),
             ],
         ),
     )
     .unwrap();
 
-    w.write("/georef/ground_truth", ns(3), &gt_array(3, &[can]))
-        .unwrap();
+    w.write(
+        "/georef/ground_truth",
+        ns(3),
+        &gt_array(3, std::slice::from_ref(&can)),
+    )
+    .unwrap();
     w.write(
         "/georef/refined",
         ns(4),
-        &array(4, vec![detection("can", &can.pose, 0.9, "0", 4)]),
+        &array(4, vec![detection("can", &can.estimate, 0.9, "0", 4)]),
     )
     .unwrap();
     w.finish().unwrap();
@@ -303,17 +284,24 @@ fn a_truncated_bag_is_scored_up_to_the_damage() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("long.mcap");
     let mut w = BagWriter::create(&bag).unwrap();
-    let camera = GroundTruth {
-        category: Category::Camera,
-        pose: pose(Matrix3::identity(), [0.0, 0.0, 1.0], CUBE),
-        handle_visible: true,
-    };
+    let camera = object(
+        "camera",
+        pose(Matrix3::identity(), [0.0, 0.0, 1.0], CUBE),
+        None,
+    );
     for sec in 1..=300 {
         let ns = sec as u64 * 1_000_000_000;
-        w.write("/georef/ground_truth", ns, &gt_array(sec, &[camera]))
-            .unwrap();
+        w.write(
+            "/georef/ground_truth",
+            ns,
+            &gt_array(sec, std::slice::from_ref(&camera)),
+        )
+        .unwrap();
         // Padding so that the bag spans several chunks.
-        let mut refined = array(sec, vec![detection("camera", &camera.pose, 0.9, "0", sec)]);
+        let mut refined = array(
+            sec,
+            vec![detection("camera", &camera.estimate, 0.9, "0", sec)],
+        );
         refined.detections[0].id = "x".repeat(4000);
         w.write("/georef/refined", ns, &refined).unwrap();
     }

@@ -26,10 +26,10 @@ pub struct Args {
     #[arg(long)]
     pub json: Option<PathBuf>,
     /// The Detection3DArray topic scored (e.g. /georef/detections for the initial poses).
-    #[arg(long, default_value = eval::bag::DEFAULT_PREDICTIONS)]
+    #[arg(long, default_value = georef::frame::TOPIC_REFINED)]
     pub predictions: String,
     /// The Detection3DArray topic of the ground truth.
-    #[arg(long, default_value = eval::bag::DEFAULT_GROUND_TRUTH)]
+    #[arg(long, default_value = georef::frame::TOPIC_GROUND_TRUTH)]
     pub ground_truth: String,
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Table)]

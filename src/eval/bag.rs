@@ -10,11 +10,6 @@ use crate::bag::{BagError, BagReader};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::vision_msgs::Detection3DArray;
 
-/// The default topic of the predictions scored: the refiner's output.
-pub const DEFAULT_PREDICTIONS: &str = "/georef/refined";
-/// The default topic of the ground truth.
-pub const DEFAULT_GROUND_TRUTH: &str = "/georef/ground_truth";
-
 /// What a bag holds for scoring.
 #[derive(Debug)]
 pub struct BagFrames {
@@ -48,7 +43,7 @@ pub enum BagEvalError {
         /// The frame's stamp, `sec.nanosec`.
         frame: String,
         /// "ground truth" or "predictions".
-        what: String,
+        what: &'static str,
         /// The detection and its problem.
         source: DetectionError,
     },

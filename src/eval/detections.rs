@@ -1,250 +1,187 @@
-//! Ground truth and predictions as `vision_msgs/Detection3DArray`, the way bags carry
-//! them (`/georef/ground_truth`, `/georef/detections`, `/georef/refined`).
+//! Ground truth and predictions from `vision_msgs/Detection3DArray`s, read with the bag
+//! layout's own parsers ([`crate::frame::parse_detection`],
+//! [`crate::frame::parse_ground_truth`]) so that `georef eval` and `georef replay` agree.
 //!
-//! Every detection: pose in `results[0].pose.pose`, size in `bbox.size`, category name
-//! in `results[0].hypothesis.class_id`, score in `results[0].hypothesis.score`, id in
-//! `id`. A ground-truth mug also has a hypothesis with class id `handle_visible` (in
-//! `results[1]` when written here) whose score is 1 when the handle is visible and 0
-//! when not; without it the handle counts as visible (the release's default).
+//! A ground-truth mug without a `handle_visible` hypothesis counts as having its handle
+//! visible, the release's default.
 
-use nalgebra::Vector3;
-
-use super::{pose_from_quaternion, FrameEval, GroundTruth, Prediction};
-use crate::geometry::Category;
-use crate::msgs::geometry_msgs::{Pose, PoseWithCovariance, Vector3 as RosVector3};
-use crate::msgs::std_msgs::Header;
-use crate::msgs::vision_msgs::{
-    BoundingBox3D, Detection3D, Detection3DArray, ObjectHypothesis, ObjectHypothesisWithPose,
-};
-
-/// The class id of the hypothesis that carries a ground-truth mug's handle visibility.
-pub const HANDLE_VISIBLE: &str = "handle_visible";
+use super::{check_size, FrameEval, GroundTruth, Prediction};
+use crate::frame::{parse_detection, parse_ground_truth};
+use crate::geometry::{Category, PoseEstimate};
+use crate::msgs::vision_msgs::Detection3DArray;
 
 /// Why a detection cannot be scored.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("detection {index} (id {id:?}): {reason}")]
+#[error("detection {id:?}: {reason}")]
 pub struct DetectionError {
-    /// Its position in the array.
-    pub index: usize,
     /// Its `id`.
     pub id: String,
     /// What is wrong.
     pub reason: String,
 }
 
-/// The category, pose and score of a detection's first hypothesis.
-fn first_hypothesis(
-    d: &Detection3D,
-    index: usize,
+/// The category of a class name and a checked size (positive for ground truth).
+fn checked(
+    id: &str,
+    class: &str,
+    estimate: &PoseEstimate,
     strict_size: bool,
-) -> Result<(Category, super::PoseEstimate, f64), DetectionError> {
+) -> Result<Category, DetectionError> {
     let fail = |reason: String| DetectionError {
-        index,
-        id: d.id.clone(),
+        id: id.to_string(),
         reason,
     };
-    let first = d
-        .results
-        .first()
-        .ok_or_else(|| fail("no results: class, score and pose are in results[0]".into()))?;
-    let category: Category = first
-        .hypothesis
-        .class_id
-        .parse()
-        .map_err(|e| fail(format!("{e}")))?;
-    let size = Vector3::new(d.bbox.size.x, d.bbox.size.y, d.bbox.size.z);
-    super::check_size(&size, strict_size).map_err(|e| fail(e.to_string()))?;
-    let p = &first.pose.pose;
-    let o = &p.orientation;
-    let pose = pose_from_quaternion(
-        [p.position.x, p.position.y, p.position.z],
-        [o.x, o.y, o.z, o.w],
-        size,
-    )
-    .map_err(|e| fail(e.to_string()))?;
-    Ok((category, pose, first.hypothesis.score))
+    let category: Category = class.parse().map_err(|e| fail(format!("{e}")))?;
+    check_size(&estimate.size, strict_size).map_err(|e| fail(e.to_string()))?;
+    Ok(category)
 }
 
-/// A ground-truth object from its detection (see the module doc).
-pub fn ground_truth_from_detection(
-    d: &Detection3D,
-    index: usize,
-) -> Result<GroundTruth, DetectionError> {
-    let (category, pose, _) = first_hypothesis(d, index, true)?;
-    let handle = d
-        .results
-        .iter()
-        .skip(1)
-        .find(|r| r.hypothesis.class_id == HANDLE_VISIBLE);
-    let handle_visible = match handle {
-        None => true,
-        Some(h) if h.hypothesis.score == 1.0 => true,
-        Some(h) if h.hypothesis.score == 0.0 => false,
-        Some(h) => {
-            return Err(DetectionError {
-                index,
-                id: d.id.clone(),
-                reason: format!(
-                    "{HANDLE_VISIBLE} score must be 1 or 0, got {}",
-                    h.hypothesis.score
-                ),
+/// The ground-truth objects of an array; the first unusable entry is an error.
+pub fn ground_truth_from_array(msg: &Detection3DArray) -> Result<Vec<GroundTruth>, DetectionError> {
+    let (objects, failures) = parse_ground_truth(msg);
+    if let Some(f) = failures.into_iter().next() {
+        return Err(DetectionError {
+            id: f.id,
+            reason: f.reason,
+        });
+    }
+    objects
+        .into_iter()
+        .map(|o| {
+            let category = checked(&o.id, &o.class, &o.estimate, true)?;
+            Ok(GroundTruth {
+                category,
+                pose: o.estimate,
+                handle_visible: o.handle_visible.unwrap_or(true),
             })
-        }
-    };
-    Ok(GroundTruth {
-        category,
-        pose,
-        handle_visible,
-    })
+        })
+        .collect()
 }
 
-/// A prediction from its detection (see the module doc).
-pub fn prediction_from_detection(
-    d: &Detection3D,
-    index: usize,
-) -> Result<Prediction, DetectionError> {
-    let (category, pose, score) = first_hypothesis(d, index, false)?;
-    Ok(Prediction {
-        category,
-        pose,
-        score,
-    })
+/// The predictions of an array; the first unusable entry is an error.
+pub fn predictions_from_array(msg: &Detection3DArray) -> Result<Vec<Prediction>, DetectionError> {
+    msg.detections
+        .iter()
+        .map(|d| {
+            let p = parse_detection(d).map_err(|f| DetectionError {
+                id: f.id,
+                reason: f.reason,
+            })?;
+            let category = checked(&p.id, &p.class, &p.estimate, false)?;
+            Ok(Prediction {
+                category,
+                pose: p.estimate,
+                score: p.score,
+            })
+        })
+        .collect()
 }
 
-/// One frame from its ground-truth and prediction arrays.
+/// One frame from its ground-truth and prediction arrays; an error says which of the
+/// two ("ground truth" or "predictions") holds the bad detection.
 pub fn frame_from_arrays(
     id: String,
     gt: &Detection3DArray,
     pred: &Detection3DArray,
-) -> Result<FrameEval, (String, DetectionError)> {
-    let gt = gt
-        .detections
-        .iter()
-        .enumerate()
-        .map(|(i, d)| ground_truth_from_detection(d, i))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| ("ground truth".to_string(), e))?;
-    let pred = pred
-        .detections
-        .iter()
-        .enumerate()
-        .map(|(i, d)| prediction_from_detection(d, i))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| ("predictions".to_string(), e))?;
+) -> Result<FrameEval, (&'static str, DetectionError)> {
+    let gt = ground_truth_from_array(gt).map_err(|e| ("ground truth", e))?;
+    let pred = predictions_from_array(pred).map_err(|e| ("predictions", e))?;
     Ok(FrameEval { id, gt, pred })
-}
-
-/// The detection that carries a ground-truth object in a bag, with its handle
-/// visibility for mugs, so that writers of ground truth and this reader agree.
-pub fn ground_truth_detection(gt: &GroundTruth, id: &str, header: &Header) -> Detection3D {
-    let pose = Pose::from_rotation_translation(&gt.pose.rotation, &gt.pose.translation);
-    let with_pose = |class_id: &str, score: f64| ObjectHypothesisWithPose {
-        hypothesis: ObjectHypothesis {
-            class_id: class_id.to_string(),
-            score,
-        },
-        pose: PoseWithCovariance {
-            pose,
-            ..PoseWithCovariance::default()
-        },
-    };
-    let mut results = vec![with_pose(gt.category.name(), 1.0)];
-    if gt.category == Category::Mug {
-        results.push(with_pose(
-            HANDLE_VISIBLE,
-            if gt.handle_visible { 1.0 } else { 0.0 },
-        ));
-    }
-    let s = gt.pose.size;
-    Detection3D {
-        header: header.clone(),
-        results,
-        bbox: BoundingBox3D {
-            center: pose,
-            size: RosVector3 {
-                x: s.x,
-                y: s.y,
-                z: s.z,
-            },
-        },
-        id: id.to_string(),
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::PoseEstimate;
-    use nalgebra::Rotation3;
+    use crate::frame::{
+        detection_message, ground_truth_message, GroundTruthObject, HANDLE_VISIBLE,
+    };
+    use crate::msgs::std_msgs::Header;
+    use nalgebra::{Rotation3, Vector3};
 
-    fn mug(handle_visible: bool) -> GroundTruth {
+    fn estimate() -> PoseEstimate {
         let rotation = *Rotation3::from_euler_angles(0.1, -0.7, 0.3).matrix();
-        let pose = PoseEstimate {
+        PoseEstimate {
             rotation,
             translation: Vector3::new(0.1, -0.05, 0.8),
             size: Vector3::new(0.12, 0.1, 0.09),
-        };
-        GroundTruth {
-            category: Category::Mug,
-            pose,
+        }
+    }
+
+    fn gt_array(class: &str, handle_visible: Option<bool>) -> Detection3DArray {
+        let object = GroundTruthObject {
+            id: "g0".into(),
+            class: class.into(),
+            estimate: estimate(),
             handle_visible,
+        };
+        Detection3DArray {
+            header: Header::default(),
+            detections: vec![ground_truth_message(&Header::default(), &object)],
         }
     }
 
     #[test]
-    fn ground_truth_round_trips_through_a_detection() {
-        for visible in [true, false] {
-            let g = mug(visible);
-            let d = ground_truth_detection(&g, "7", &Header::default());
-            assert_eq!(d.results[1].hypothesis.class_id, HANDLE_VISIBLE);
-            let back = ground_truth_from_detection(&d, 0).unwrap();
-            assert_eq!(back.handle_visible, visible);
-            assert_eq!(back.category, Category::Mug);
-            assert!((back.pose.rotation - g.pose.rotation).abs().max() < 1e-12);
-            assert_eq!(back.pose.translation, g.pose.translation);
-            assert_eq!(back.pose.size, g.pose.size);
+    fn handle_visibility_is_read_from_the_ground_truth() {
+        for (flag, visible) in [(Some(true), true), (Some(false), false), (None, true)] {
+            let msg = gt_array("mug", flag);
+            assert_eq!(
+                msg.detections[0].results.len(),
+                if flag.is_some() { 2 } else { 1 }
+            );
+            if flag.is_some() {
+                assert_eq!(
+                    msg.detections[0].results[1].hypothesis.class_id,
+                    HANDLE_VISIBLE
+                );
+            }
+            let gt = ground_truth_from_array(&msg).unwrap();
+            assert_eq!(
+                (gt[0].category, gt[0].handle_visible),
+                (Category::Mug, visible)
+            );
+            assert!((gt[0].pose.rotation - estimate().rotation).abs().max() < 1e-12);
+            assert_eq!(gt[0].pose.translation, estimate().translation);
         }
     }
 
     #[test]
-    fn bad_detections_name_themselves() {
-        let mut d = ground_truth_detection(&mug(true), "m1", &Header::default());
-        d.results[0].hypothesis.class_id = "teapot".into();
-        let e = ground_truth_from_detection(&d, 3).unwrap_err();
-        assert_eq!((e.index, e.id.as_str()), (3, "m1"));
+    fn unusable_detections_name_themselves() {
+        let e = ground_truth_from_array(&gt_array("teapot", None)).unwrap_err();
+        assert_eq!(e.id, "g0");
         assert!(e.to_string().contains("teapot"), "{e}");
 
-        let mut d = ground_truth_detection(&mug(true), "m1", &Header::default());
-        d.results.clear();
-        assert!(prediction_from_detection(&d, 0)
+        let mut msg = gt_array("mug", Some(true));
+        msg.detections[0].results.clear();
+        assert!(ground_truth_from_array(&msg)
             .unwrap_err()
             .reason
             .contains("no results"));
 
-        let mut d = ground_truth_detection(&mug(true), "m1", &Header::default());
-        d.results[1].hypothesis.score = 0.5;
-        assert!(ground_truth_from_detection(&d, 0)
-            .unwrap_err()
-            .reason
-            .contains("1 or 0"));
-
-        let mut d = ground_truth_detection(&mug(true), "m1", &Header::default());
-        d.results[0].pose.pose.orientation.w = 0.0;
-        d.results[0].pose.pose.orientation.x = 0.0;
-        d.results[0].pose.pose.orientation.y = 0.0;
-        d.results[0].pose.pose.orientation.z = 0.0;
-        assert!(prediction_from_detection(&d, 0)
-            .unwrap_err()
-            .reason
-            .contains("unit length"));
-
-        let mut d = ground_truth_detection(&mug(true), "m1", &Header::default());
-        d.bbox.size.y = 0.0;
-        assert!(ground_truth_from_detection(&d, 0)
+        let mut msg = gt_array("mug", None);
+        msg.detections[0].bbox.size.y = 0.0;
+        assert!(ground_truth_from_array(&msg)
             .unwrap_err()
             .reason
             .contains("positive"));
-        // A zero-size prediction is scorable (it overlaps nothing).
-        assert!(prediction_from_detection(&d, 0).is_ok());
+        // A zero-size prediction is scorable (it overlaps nothing); a negative one is not.
+        let mut d = detection_message(&Header::default(), "p0", "bowl", &estimate(), 0.5);
+        d.bbox.size.y = 0.0;
+        let mut msg = Detection3DArray {
+            header: Header::default(),
+            detections: vec![d],
+        };
+        assert_eq!(predictions_from_array(&msg).unwrap()[0].score, 0.5);
+        msg.detections[0].bbox.size.x = -0.1;
+        assert!(predictions_from_array(&msg)
+            .unwrap_err()
+            .reason
+            .contains("non-negative"));
+
+        let mut msg = gt_array("can", None);
+        msg.detections[0].results[0].pose.pose.orientation.w = f64::NAN;
+        assert!(ground_truth_from_array(&msg)
+            .unwrap_err()
+            .reason
+            .contains("not a usable pose"));
     }
 }

@@ -40,9 +40,6 @@ pub enum PoseError {
         /// The determinant.
         det: f64,
     },
-    /// A ROS orientation quaternion is far from unit length (or non-finite).
-    #[error("orientation quaternion (x, y, z, w) = {0:?} is not of unit length")]
-    NotUnitQuaternion([f64; 4]),
     /// A size component is non-finite or negative (zero for ground truth).
     #[error("size must be {expected} finite numbers in metres, got {got:?}")]
     BadSize {
@@ -115,37 +112,6 @@ pub fn pose_from_matrix4(m: &[[f64; 4]; 4], size: Vector3<f64>) -> Result<PoseEs
     Ok(PoseEstimate {
         rotation,
         translation: Vector3::new(m[0][3], m[1][3], m[2][3]),
-        size,
-    })
-}
-
-/// How far a ROS orientation quaternion's norm may be from 1 before it is rejected
-/// rather than normalized.
-pub const QUATERNION_TOLERANCE: f64 = 1e-3;
-
-/// A pose estimate from a ROS pose (position in metres, orientation quaternion in ROS
-/// order x, y, z, w) and a size; the quaternion is normalized after its length is
-/// checked, and the size is checked for finiteness only.
-pub fn pose_from_quaternion(
-    position: [f64; 3],
-    xyzw: [f64; 4],
-    size: Vector3<f64>,
-) -> Result<PoseEstimate, PoseError> {
-    if position.iter().chain(&xyzw).any(|v| !v.is_finite()) {
-        return Err(PoseError::NonFinite);
-    }
-    let [x, y, z, w] = xyzw;
-    let q = nalgebra::Quaternion::new(w, x, y, z);
-    if (q.norm() - 1.0).abs() > QUATERNION_TOLERANCE {
-        return Err(PoseError::NotUnitQuaternion(xyzw));
-    }
-    check_size(&size, false)?;
-    let rotation = *nalgebra::UnitQuaternion::from_quaternion(q)
-        .to_rotation_matrix()
-        .matrix();
-    Ok(PoseEstimate {
-        rotation,
-        translation: Vector3::from(position),
         size,
     })
 }
@@ -280,37 +246,6 @@ pub fn frames_from_json(text: &str) -> Result<Vec<FrameEval>, InputError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn quaternion_poses() {
-        // 90° about y: (x, y, z, w) = (0, sin 45°, 0, cos 45°) maps the object x axis to
-        // camera −z.
-        let h = std::f64::consts::FRAC_1_SQRT_2;
-        let p = pose_from_quaternion(
-            [0.1, 0.2, 0.9],
-            [0.0, h, 0.0, h],
-            Vector3::new(0.1, 0.2, 0.3),
-        )
-        .unwrap();
-        assert!((p.rotation.column(0) - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
-        assert_eq!(p.translation, Vector3::new(0.1, 0.2, 0.9));
-        assert!(matches!(
-            pose_from_quaternion([0.0; 3], [0.0, 0.0, 0.0, 2.0], Vector3::new(0.1, 0.1, 0.1)),
-            Err(PoseError::NotUnitQuaternion(_))
-        ));
-        assert_eq!(
-            pose_from_quaternion(
-                [f64::NAN, 0.0, 0.0],
-                [0.0, 0.0, 0.0, 1.0],
-                Vector3::new(0.1, 0.1, 0.1)
-            ),
-            Err(PoseError::NonFinite)
-        );
-        assert!(matches!(
-            pose_from_quaternion([0.0; 3], [0.0, 0.0, 0.0, 1.0], Vector3::new(-0.1, 0.1, 0.1)),
-            Err(PoseError::BadSize { .. })
-        ));
-    }
 
     #[test]
     fn rotations_within_tolerance_pass() {

@@ -40,8 +40,8 @@ use crate::geometry::{Category, PoseEstimate};
 pub use ap::{average_precision, Ranked};
 pub use geometry::{box_iou, rotation_error_deg, translation_error_cm, SYMMETRY_STEPS};
 pub use input::{
-    check_rotation, check_size, frames_from_json, pose_from_matrix4, pose_from_quaternion,
-    InputError, PoseError, QUATERNION_TOLERANCE, ROTATION_TOLERANCE,
+    check_rotation, check_size, frames_from_json, pose_from_matrix4, InputError, PoseError,
+    ROTATION_TOLERANCE,
 };
 pub use metrics::{table_rows, ClassCounts, MetricSet, Metrics, METRIC_NAMES};
 
