@@ -16,7 +16,7 @@ pub struct BagFrames {
     /// One frame per ground-truth stamp, in stamp order; a stamp without predictions is
     /// a frame with none.
     pub frames: Vec<FrameEval>,
-    /// Prediction messages at stamps without ground truth: not scored, as the release
+    /// Prediction stamps without ground truth: not scored, as the release
     /// scores the annotated images only.
     pub unpaired_predictions: usize,
     /// The read error that ended a damaged bag early; the messages before it are scored.
