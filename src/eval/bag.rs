@@ -10,18 +10,13 @@ use crate::bag::{BagError, BagReader};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::vision_msgs::Detection3DArray;
 
-/// The default topic of the predictions scored: the refiner's output.
-pub const DEFAULT_PREDICTIONS: &str = "/georef/refined";
-/// The default topic of the ground truth.
-pub const DEFAULT_GROUND_TRUTH: &str = "/georef/ground_truth";
-
 /// What a bag holds for scoring.
 #[derive(Debug)]
 pub struct BagFrames {
     /// One frame per ground-truth stamp, in stamp order; a stamp without predictions is
     /// a frame with none.
     pub frames: Vec<FrameEval>,
-    /// Prediction messages at stamps without ground truth: not scored, as the release
+    /// Prediction stamps without ground truth: not scored, as the release
     /// scores the annotated images only.
     pub unpaired_predictions: usize,
     /// The read error that ended a damaged bag early; the messages before it are scored.
@@ -48,7 +43,7 @@ pub enum BagEvalError {
         /// The frame's stamp, `sec.nanosec`.
         frame: String,
         /// "ground truth" or "predictions".
-        what: String,
+        what: &'static str,
         /// The detection and its problem.
         source: DetectionError,
     },
