@@ -207,9 +207,14 @@ impl Dtype {
         Ok(Dtype { descr: descr.to_string(), kind, itemsize, big_endian: false })
     }
 
-    /// Decodes `count` elements from `raw`, whose length the caller has checked.
-    fn decode(&self, raw: &[u8]) -> Result<ArrayData, PickleError> {
-        let chunks = raw.chunks_exact(self.itemsize.max(1));
+    /// Decodes `count` elements from `raw`, whose length (`count * itemsize`) the
+    /// caller has checked.
+    fn decode(&self, raw: &[u8], count: usize) -> Result<ArrayData, PickleError> {
+        if self.itemsize == 0 {
+            // Only `U0` (empty strings) has no bytes per element.
+            return Ok(ArrayData::Str(vec![String::new(); count]));
+        }
+        let chunks = raw.chunks_exact(self.itemsize);
         let be = self.big_endian;
         let word = |c: &[u8]| -> u64 {
             let mut b = [0u8; 8];
@@ -602,10 +607,11 @@ impl<'a> Machine<'a> {
                     Some(Obj::Str(order)) => dt.borrow_mut().big_endian = order == ">",
                     _ => return Err(self.malformed(offset, "dtype state without a byte order")),
                 }
-                if let Some(Obj::Int(elsize)) = state.get(5) {
-                    let mut d = dt.borrow_mut();
-                    if *elsize > 0 && d.kind == Kind::Unicode {
-                        d.itemsize = usize::try_from(*elsize).unwrap_or(0);
+                if let Some(&Obj::Int(elsize)) = state.get(5) {
+                    // -1 means "the descr's size"; otherwise it must agree with it.
+                    let d = dt.borrow();
+                    if elsize >= 0 && usize::try_from(elsize).ok() != Some(d.itemsize) {
+                        return Err(PickleError::UnsupportedDtype(format!("{} with element size {elsize}", d.descr)));
                     }
                 }
                 if state.iter().skip(2).take(3).any(|o| !matches!(o, Obj::None)) {
@@ -661,7 +667,7 @@ impl<'a> Machine<'a> {
                 format!("ndarray {:?} of {} needs {:?} bytes, the pickle holds {}", shape, dtype.descr, expected, raw.len()),
             ));
         }
-        let data = dtype.decode(raw)?;
+        let data = dtype.decode(raw, count.unwrap_or(0))?;
         let data = if fortran && shape.len() > 1 { to_c_order(data, &shape) } else { data };
         Ok(NdArray { shape, data })
     }
@@ -873,7 +879,7 @@ fn scalar(offset: usize, dtype: &Dtype, raw: &[u8]) -> Result<Obj, PickleError> 
             reason: format!("numpy scalar of {} with {} bytes", dtype.descr, raw.len()),
         });
     }
-    Ok(match dtype.decode(raw)? {
+    Ok(match dtype.decode(raw, 1)? {
         ArrayData::Float(v) => Obj::Float(v[0]),
         ArrayData::Int(v) => Obj::Int(v[0]),
         ArrayData::Bool(v) => Obj::Bool(v[0]),

@@ -33,6 +33,14 @@ pub enum RleError {
         /// The declared width.
         width: u32,
     },
+    /// The declared size is beyond any camera image, so it is refused before allocating.
+    #[error("RLE size {height}x{width} exceeds {MAX_PIXELS} pixels")]
+    TooLarge {
+        /// The declared height.
+        height: u32,
+        /// The declared width.
+        width: u32,
+    },
     /// The mask's declared size is not the image's.
     #[error("RLE size {rle_h}x{rle_w} does not match the image's {img_h}x{img_w}")]
     SizeMismatch {
@@ -46,6 +54,9 @@ pub enum RleError {
         img_w: u32,
     },
 }
+
+/// The largest mask decoded (8192 x 8192 pixels).
+pub const MAX_PIXELS: u64 = 1 << 26;
 
 /// A COCO segmentation as it appears in JSON: `{"size": [h, w], "counts": ...}`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -131,6 +142,9 @@ impl CocoRle {
             Counts::Runs(r) => r.clone(),
         };
         let expected = u64::from(height) * u64::from(width);
+        if expected > MAX_PIXELS {
+            return Err(RleError::TooLarge { height, width });
+        }
         let covered = runs.iter().try_fold(0u64, |a, &r| a.checked_add(r)).unwrap_or(u64::MAX);
         if covered != expected {
             return Err(RleError::LengthMismatch { covered, expected, height, width });
@@ -209,6 +223,8 @@ mod tests {
     fn bad_inputs_are_errors() {
         let short = CocoRle { size: [2, 3], counts: Counts::Runs(vec![1, 2]) };
         assert!(matches!(short.decode(), Err(RleError::LengthMismatch { covered: 3, expected: 6, .. })));
+        let huge = CocoRle { size: [1 << 20, 1 << 20], counts: Counts::Runs(vec![1 << 40]) };
+        assert_eq!(huge.decode().unwrap_err(), RleError::TooLarge { height: 1 << 20, width: 1 << 20 });
         assert_eq!(decode_counts("ab~").unwrap_err(), RleError::BadString(2));
         assert_eq!(decode_counts("1i").unwrap_err(), RleError::BadString(2), "unfinished group");
         let wrong = CocoRle { size: [480, 640], counts: Counts::Runs(vec![480 * 640]) };

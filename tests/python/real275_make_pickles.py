@@ -51,6 +51,7 @@ def label_dict():
             "float64_scalar": np.float64(-2.5),
             "int32_scalar": np.int32(-7),
             "bool_scalar": np.bool_(True),
+            "empty_str": np.str_(""),
             "tuple": (1, 2.5, None, True, False, "x"),
             "bytes": b"\x00\xffraw",
             "big_int": 2 ** 40,
