@@ -58,6 +58,7 @@ fn fixture_frames_match_expected_json() {
     assert_eq!(frames.len(), ef.len());
     assert!(summary.skipped.is_empty(), "{summary}");
     assert_eq!(summary.meta_absent, 3, "one ghost instance per meta file");
+    assert_eq!(summary.bad_rotations, 0);
     for f in &frames {
         let key = f.key.to_string();
         let e = &ef[&key];
@@ -176,6 +177,8 @@ fn damaged_frames_are_skipped_with_reasons_and_the_rest_converted() {
     s2[1]["segmentation"]["size"] = serde_json::json!([480, 600]);
     init["scene_2/0002"] = s2;
     init["scene_2/0001"] = init["scene_2/0000"].clone();
+    // scene_2/0000 stays convertible, with one initial "rotation" that is a scaling.
+    init["scene_2/0000"][0]["pose_est"] = serde_json::json!([[2.0, 0.0, 0.0, 0.1], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]]);
     std::fs::write(&init_path, serde_json::to_string(&init).unwrap()).unwrap();
 
     let (frames, summary) = run(&options(&root));
@@ -195,6 +198,8 @@ fn damaged_frames_are_skipped_with_reasons_and_the_rest_converted() {
     let text = summary.to_string();
     assert!(text.contains("frames: 1 converted of 5 listed, 4 skipped"), "{text}");
     assert!(text.contains("skipped scene_2/0002: "), "{text}");
+    assert_eq!(summary.bad_rotations, 1);
+    assert!(text.contains("not rotations (written as the nearest one): 1"), "{text}");
 }
 
 #[test]

@@ -167,6 +167,15 @@ impl Detection {
     pub fn category(&self) -> Option<Category> {
         category_of(self.class_id)
     }
+
+    /// Whether the initial `R` is a rotation (orthonormal to 1e-3, determinant +1).
+    /// The bag stores orientations as quaternions, which turn any matrix into some
+    /// rotation, so the converter reports those that were not.
+    pub fn has_rotation(&self) -> bool {
+        let r = &self.pose.rotation;
+        let off = (r.transpose() * r - Matrix3::identity()).abs().max();
+        off <= 1e-3 && (r.determinant() - 1.0).abs() <= 1e-3
+    }
 }
 
 /// A ground-truth instance of a frame.

@@ -85,6 +85,9 @@ pub struct Summary {
     pub detections: usize,
     /// Detections whose mask held no point with depth (written, with an empty cloud).
     pub empty_clouds: usize,
+    /// Detections whose initial rotation matrix is not a rotation (written as the
+    /// nearest rotation; see [`super::convert::Detection::has_rotation`]).
+    pub bad_rotations: usize,
     /// Detections paired with no ground truth.
     pub false_positives: usize,
     /// Ground-truth instances written.
@@ -112,6 +115,9 @@ impl std::fmt::Display for Summary {
             self.detections, self.false_positives, self.empty_clouds, self.ground_truth
         )?;
         write!(f, "points: {}; meta instances absent from the mask: {}", self.points, self.meta_absent)?;
+        if self.bad_rotations > 0 {
+            write!(f, "\ninitial rotations that are not rotations (written as the nearest one): {}", self.bad_rotations)?;
+        }
         for s in &self.skipped {
             write!(f, "\nskipped {}: {}", s.frame, s.reason)?;
         }
@@ -164,6 +170,10 @@ pub fn convert<E>(
                 summary.detections += frame.detections.len();
                 summary.empty_clouds += frame.detections.iter().filter(|d| d.points.is_empty()).count();
                 summary.false_positives += frame.detections.iter().filter(|d| d.ground_truth.is_none()).count();
+                for d in frame.detections.iter().filter(|d| !d.has_rotation()) {
+                    tracing::warn!("{}: the initial rotation is not a rotation; the bag holds the nearest one", d.id);
+                    summary.bad_rotations += 1;
+                }
                 summary.ground_truth += frame.ground_truth.len();
                 summary.points += frame.detections.iter().map(|d| d.points.len() as u64).sum::<u64>();
                 summary.meta_absent += frame.meta_absent;
