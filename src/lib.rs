@@ -16,5 +16,6 @@ pub mod msgs;
 pub mod priors;
 pub mod real275;
 pub mod refine;
+pub mod replay;
 pub mod status;
 pub mod synth;
