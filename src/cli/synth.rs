@@ -1,10 +1,230 @@
-//! PLACEHOLDER: replaced by the work that owns this subcommand.
+//! `georef synth`: render synthetic REAL275-like scenes into a replayable bag.
+//!
+//! Per frame (stamps 100 ms apart from `--start-sec`), on the replay layout's topics:
+//! `/camera/camera_info`, `/georef/object_clouds` (one cloud per detection),
+//! `/georef/detections` (initial poses from the noise model) and
+//! `/georef/ground_truth` (score 1; for mugs `results[1]` is the hypothesis
+//! `handle_visible` with score 1 or 0). A detection and its ground truth share an id,
+//! `<frame>-<object>`. See docs/synth.md.
 
-/// Arguments of this subcommand.
-#[derive(clap::Args)]
-pub struct Args {}
+use anyhow::{bail, Context};
+use georef::bag::{BagWriter, Qos};
+use georef::frame::{
+    detection_message, ground_truth_message, GroundTruthObject, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS,
+    TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS,
+};
+use georef::msgs::builtin_interfaces::Time;
+use georef::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray};
+use georef::msgs::pointcloud::encode_xyz;
+use georef::msgs::sensor_msgs::CameraInfo;
+use georef::msgs::std_msgs::Header;
+use georef::msgs::vision_msgs::Detection3DArray;
+use georef::synth::{Frame, ModelLibrary, SceneConfig, SceneGenerator, Split};
+use rayon::prelude::*;
+use std::path::PathBuf;
 
-/// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not implemented yet")
+/// The camera frame every message is expressed in.
+const FRAME_ID: &str = "camera_color_optical_frame";
+/// Stamps of consecutive frames are this far apart.
+const FRAME_PERIOD_NS: u64 = 100_000_000;
+/// Frames rendered in parallel before being written in order.
+const BATCH: usize = 32;
+/// The most frames one call writes (a bag of ~100 GB).
+const MAX_FRAMES: u64 = 1_000_000;
+
+/// Arguments of `georef synth`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Which instances appear: `train` or `test`.
+    #[arg(long)]
+    split: Split,
+    /// Frames to render.
+    #[arg(long)]
+    frames: u64,
+    /// The seed of everything random (same seed and options: the same bag).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The bag to write (overwritten).
+    #[arg(long)]
+    out: PathBuf,
+    /// The directory with instances.json and the instance PLYs.
+    #[arg(long, default_value_os_t = ModelLibrary::default_dir())]
+    models: PathBuf,
+    /// The first frame's stamp (seconds since the epoch).
+    #[arg(long, default_value_t = 1_700_000_000)]
+    start_sec: u32,
+    /// Fewest objects per frame.
+    #[arg(long, default_value_t = 3)]
+    objects_min: usize,
+    /// Most objects per frame.
+    #[arg(long, default_value_t = 6)]
+    objects_max: usize,
+    /// Nearest object distance from the camera (m).
+    #[arg(long, default_value_t = 0.4)]
+    distance_min: f64,
+    /// Farthest object distance from the camera (m).
+    #[arg(long, default_value_t = 1.2)]
+    distance_max: f64,
+    /// Each object's cloud is subsampled to at most this many points.
+    #[arg(long, default_value_t = 2000)]
+    max_points: usize,
+    /// A perfect sensor, exact masks and initial poses equal to the ground truth
+    /// (the noise options below are then refused).
+    #[arg(long)]
+    no_noise: bool,
+    /// Multiplies the depth noise std σ(z) = 1.5 mm + 2.5 mm/m²·(z − 0.4 m)².
+    #[arg(long)]
+    depth_noise_scale: Option<f64>,
+    /// Probability of a missing depth pixel.
+    #[arg(long)]
+    dropout: Option<f64>,
+    /// Probability of dilating a mask (radius 1–4 px).
+    #[arg(long)]
+    mask_dilate_prob: Option<f64>,
+    /// Median initial rotation error (degrees).
+    #[arg(long)]
+    rot_median_deg: Option<f64>,
+    /// Median initial translation error (cm).
+    #[arg(long)]
+    trans_median_cm: Option<f64>,
+    /// Std of the relative initial size error shared by the axes.
+    #[arg(long)]
+    size_sigma: Option<f64>,
+    /// Probability of an outlier initial estimate.
+    #[arg(long)]
+    outlier_prob: Option<f64>,
+}
+
+impl Args {
+    /// The scene configuration these options describe.
+    fn config(&self) -> anyhow::Result<SceneConfig> {
+        if self.frames == 0 || self.frames > MAX_FRAMES {
+            bail!("--frames {} must be between 1 and {MAX_FRAMES}", self.frames);
+        }
+        let mut cfg = if self.no_noise {
+            let noise_options = [
+                ("--depth-noise-scale", self.depth_noise_scale),
+                ("--dropout", self.dropout),
+                ("--mask-dilate-prob", self.mask_dilate_prob),
+                ("--rot-median-deg", self.rot_median_deg),
+                ("--trans-median-cm", self.trans_median_cm),
+                ("--size-sigma", self.size_sigma),
+                ("--outlier-prob", self.outlier_prob),
+            ];
+            if let Some((name, _)) = noise_options.iter().find(|(_, v)| v.is_some()) {
+                bail!("{name} contradicts --no-noise");
+            }
+            SceneConfig::noise_free(self.split, self.seed)
+        } else {
+            SceneConfig { split: self.split, seed: self.seed, ..SceneConfig::default() }
+        };
+        cfg.objects_min = self.objects_min;
+        cfg.objects_max = self.objects_max;
+        cfg.distance_min_m = self.distance_min;
+        cfg.distance_max_m = self.distance_max;
+        cfg.max_points = self.max_points;
+        if let Some(k) = self.depth_noise_scale {
+            if !(k.is_finite() && (0.0..=20.0).contains(&k)) {
+                bail!("--depth-noise-scale {k} must be within 0..=20");
+            }
+            cfg.sensor.depth_sigma_base_m *= k;
+            cfg.sensor.depth_sigma_quad *= k;
+        }
+        if let Some(p) = self.dropout {
+            cfg.sensor.dropout = p;
+        }
+        if let Some(p) = self.mask_dilate_prob {
+            cfg.mask.dilate_prob = p;
+        }
+        if let Some(d) = self.rot_median_deg {
+            cfg.init.rot_median_deg = d;
+        }
+        if let Some(c) = self.trans_median_cm {
+            cfg.init.trans_median_m = c / 100.0;
+        }
+        if let Some(s) = self.size_sigma {
+            cfg.init.size_sigma = s;
+        }
+        if let Some(p) = self.outlier_prob {
+            cfg.init.outlier_prob = p;
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+}
+
+/// Runs `georef synth`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = args.config()?;
+    let library = ModelLibrary::load(&args.models)
+        .with_context(|| format!("loading the object models from {}", args.models.display()))?;
+    let generator = SceneGenerator::new(&library, cfg)?;
+    let mut writer = BagWriter::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let latched = Qos { durability: georef::bag::Durability::TransientLocal, depth: 1, ..Qos::default() };
+    writer.add_topic::<CameraInfo>(TOPIC_CAMERA_INFO, &latched)?;
+    writer.add_topic::<ObjectCloudArray>(TOPIC_OBJECT_CLOUDS, &Qos::default())?;
+    writer.add_topic::<Detection3DArray>(TOPIC_DETECTIONS, &Qos::default())?;
+    writer.add_topic::<Detection3DArray>(TOPIC_GROUND_TRUTH, &Qos::default())?;
+    let progress = indicatif::ProgressBar::new(args.frames);
+    let start_ns = u64::from(args.start_sec) * 1_000_000_000;
+    let (mut detections, mut points) = (0usize, 0usize);
+    let mut first = 0;
+    while first < args.frames {
+        let last = (first + BATCH as u64).min(args.frames);
+        let frames: Vec<Frame> = (first..last).into_par_iter().map(|i| generator.frame(i)).collect();
+        for frame in &frames {
+            let stamp_ns = start_ns + frame.index * FRAME_PERIOD_NS;
+            let header = Header { stamp: Time::from_nanos(stamp_ns), frame_id: FRAME_ID.to_string() };
+            let msgs = frame_messages(frame, &header);
+            writer.write(TOPIC_CAMERA_INFO, stamp_ns, &msgs.camera_info)?;
+            writer.write(TOPIC_OBJECT_CLOUDS, stamp_ns, &msgs.clouds)?;
+            writer.write(TOPIC_DETECTIONS, stamp_ns, &msgs.detections)?;
+            writer.write(TOPIC_GROUND_TRUTH, stamp_ns, &msgs.ground_truth)?;
+            detections += frame.objects.len();
+            points += frame.objects.iter().map(|o| o.points.len()).sum::<usize>();
+        }
+        progress.inc(last - first);
+        first = last;
+    }
+    progress.finish_and_clear();
+    writer.finish().with_context(|| format!("finishing {}", args.out.display()))?;
+    eprintln!(
+        "wrote {}: {} frames, {detections} detections, {points} points ({} split, seed {})",
+        args.out.display(),
+        args.frames,
+        args.split,
+        args.seed
+    );
+    Ok(())
+}
+
+/// One frame's messages.
+struct FrameMessages {
+    camera_info: CameraInfo,
+    clouds: ObjectCloudArray,
+    detections: Detection3DArray,
+    ground_truth: Detection3DArray,
+}
+
+fn frame_messages(frame: &Frame, header: &Header) -> FrameMessages {
+    let id = |k: usize| format!("{}-{k}", frame.index);
+    let objects = frame.objects.iter().enumerate();
+    let clouds = objects.clone().map(|(k, o)| ObjectCloud { id: id(k), cloud: encode_xyz(header.clone(), &o.points) });
+    let detections =
+        objects.clone().map(|(k, o)| detection_message(header, &id(k), o.category.name(), &o.initial, o.score));
+    let ground_truth = objects.map(|(k, o)| {
+        let truth = GroundTruthObject {
+            id: id(k),
+            class: o.category.name().to_string(),
+            estimate: o.gt,
+            handle_visible: o.handle_visible,
+        };
+        ground_truth_message(header, &truth)
+    });
+    FrameMessages {
+        camera_info: CameraInfo::from_camera(header.clone(), &frame.camera),
+        clouds: ObjectCloudArray { header: header.clone(), clouds: clouds.collect() },
+        detections: Detection3DArray { header: header.clone(), detections: detections.collect() },
+        ground_truth: Detection3DArray { header: header.clone(), detections: ground_truth.collect() },
+    }
 }

@@ -75,7 +75,7 @@ impl Default for IcpConfig {
             kernel_min_m: 0.01,
             kernel_decay: 0.95,
             point_to_point: 1.0,
-            point_to_point_final: 0.05,
+            point_to_point_final: 0.3,
             visibility: true,
             damping: 1e-6,
         }
