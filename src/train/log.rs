@@ -22,6 +22,10 @@ pub enum LogRecord {
         loss: Vec<LossValues>,
         /// Wall time of the run so far (seconds).
         wall_s: f64,
+        /// Resident memory of the process (MiB), where the OS tells it: flat over a
+        /// run when no graph outlives its iteration.
+        #[serde(default)]
+        rss_mib: Option<f64>,
     },
     /// A held-out evaluation.
     Eval {
@@ -45,4 +49,11 @@ pub fn append(path: &Path, record: &LogRecord) -> std::io::Result<()> {
 pub fn read(path: &Path) -> std::io::Result<Vec<LogRecord>> {
     let text = std::fs::read_to_string(path)?;
     Ok(text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect())
+}
+
+/// The resident memory of this process in MiB (Linux `/proc/self/statm`; `None` elsewhere).
+pub fn rss_mib() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/statm").ok()?;
+    let pages: f64 = text.split_whitespace().nth(1)?.parse().ok()?;
+    Some(pages * 4096.0 / (1024.0 * 1024.0))
 }

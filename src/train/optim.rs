@@ -73,15 +73,17 @@ impl AdamW {
         let bc2 = 1.0 - c.beta2.powi(self.step as i32);
         for s in self.slots.iter_mut() {
             let Some(g) = grads.get(s.var.as_tensor()) else { continue };
-            let g = g.to_dtype(s.m.dtype())?;
+            // Gradients and moments are detached: a moment computed from a gradient
+            // with its history would keep every past iteration's graph alive.
+            let g = g.detach().to_dtype(s.m.dtype())?;
             let m = ((&s.m * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
             let v = ((&s.v * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
             let upd = (m.affine(1.0 / bc1, 0.0)? / (v.affine(1.0 / bc2, 0.0)?.sqrt()? + c.eps)?)?;
             let theta = s.var.as_tensor();
             let decayed = (theta * (1.0 - lr * c.weight_decay))?;
             s.var.set(&(decayed - (upd * lr)?)?)?;
-            s.m = m;
-            s.v = v;
+            s.m = m.detach();
+            s.v = v.detach();
         }
         Ok(())
     }

@@ -156,12 +156,13 @@ pub fn run<N: Network, E: Network, C: serde::Serialize>(
                     lr = format!("{lr:.2e}"),
                     loss_first = format!("{:.4}", loss.first().map(|l| l.total).unwrap_or(0.0)),
                     loss_last = format!("{:.4}", loss.last().map(|l| l.total).unwrap_or(0.0)),
+                    rss_mib = format!("{:.0}", log::rss_mib().unwrap_or(0.0)),
                     "train"
                 );
             }
             log::append(
                 &log_path,
-                &LogRecord::Train { iteration: state.iteration, lr, steps, loss, wall_s: state.wall_s },
+                &LogRecord::Train { iteration: state.iteration, lr, steps, loss, wall_s: state.wall_s, rss_mib: log::rss_mib() },
             )?;
             window.iter_mut().for_each(|w| *w = LossValues::default());
             window_len = 0;
