@@ -134,6 +134,18 @@ fn unloaded_prior_is_an_unknown_class() {
     let e = err(&out[0]);
     assert_eq!(e.code, StatusCode::UnknownClass);
     assert!(e.reason.contains("no prior"), "{}", e.reason);
+
+    // Loaded at run time through the shared refiner, the prior is used from the next call;
+    // a bad replacement is refused and the loaded one kept.
+    refiner.set_prior(Category::Mug, &Priors::shipped_dir().join("mug.ply")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.ply");
+    std::fs::write(&bad, b"ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n").unwrap();
+    assert!(refiner.set_prior(Category::Mug, &bad).is_err());
+    assert_eq!(refiner.priors().get(Category::Mug).map(<[_]>::len), Some(1024));
+    let det = detection("m", "mug", pose(), cloud(&priors, &pose()));
+    let out = refiner.refine_batch(&Camera::REAL275, &[det], &RefineOptions { iterations: 1, seed: 0 });
+    assert!(out[0].is_ok(), "{:?}", out[0].as_ref().err());
 }
 
 #[test]
@@ -194,9 +206,16 @@ fn degenerate_network_results_fail_that_detection_only() {
     assert!(shrink < 0.0, "the fixture weights shrink some axis: {ds:?}");
     let mut tiny = p;
     tiny.size[axis] = f64::from(-shrink) * 1e-3;
-    let out = refiner.refine_sampled(&[input("fine", p), input("tiny", tiny), input("fine2", p)], 4);
+    let mut no_focal = input("no-focal", p);
+    no_focal.fx = 0.0;
+    let mut short = input("short", p);
+    short.observed.truncate(100);
+    let out = refiner.refine_sampled(&[input("fine", p), input("tiny", tiny), input("fine2", p), no_focal, short], 4);
     assert!(out[0].is_ok() && out[2].is_ok());
     let e = out[1].as_ref().unwrap_err();
     assert_eq!(e.code, StatusCode::Internal);
     assert!(e.reason.contains("size update"), "{}", e.reason);
+    assert_eq!(out[3].as_ref().unwrap_err().code, StatusCode::NoCameraInfo);
+    let e = out[4].as_ref().unwrap_err();
+    assert!(e.reason.contains("expected 512 observed"), "{}", e.reason);
 }
