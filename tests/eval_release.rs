@@ -126,14 +126,13 @@ fn crowded(n: usize) -> Vec<FrameEval> {
         .collect()
 }
 
+// The release's code cannot be vendored or fetched in CI, so this check runs on demand:
+// GEOREF_RELEASE_TEST_UTILS=/path/to/test_utils.py cargo test --test eval_release -- --ignored
 #[test]
+#[ignore = "needs the release's test_utils.py in GEOREF_RELEASE_TEST_UTILS"]
 fn matches_the_release_evaluation_code() {
-    let Some(release) = std::env::var_os("GEOREF_RELEASE_TEST_UTILS") else {
-        eprintln!(
-            "GEOREF_RELEASE_TEST_UTILS not set: not comparing with the release's evaluation code"
-        );
-        return;
-    };
+    let release = std::env::var_os("GEOREF_RELEASE_TEST_UTILS")
+        .expect("GEOREF_RELEASE_TEST_UTILS must name the release's test_utils.py");
     let frames = crowded(400);
     let doc = json!({"frames": frames.iter().map(|f| json!({
         "id": f.id,
