@@ -101,6 +101,20 @@ fn random_model(cfg: &Config, device: &Device) -> Result<GeoRef> {
     Ok(model)
 }
 
+/// CPU time consumed so far by all threads of this process (ns), from Linux's
+/// `/proc/self/task/*/schedstat`; `None` elsewhere. On a loaded machine wall time
+/// includes waiting for a core; CPU time does not.
+fn process_cpu_ns() -> Option<u64> {
+    let tasks = std::fs::read_dir("/proc/self/task").ok()?;
+    let mut total = 0u64;
+    for task in tasks.flatten() {
+        // A thread may exit between the listing and the read: skip it.
+        let Ok(text) = std::fs::read_to_string(task.path().join("schedstat")) else { continue };
+        total += text.split_whitespace().next().and_then(|v| v.parse::<u64>().ok())?;
+    }
+    Some(total)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let m = v.len() / 2;
@@ -122,8 +136,8 @@ pub fn run(args: Args) -> Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
 
     println!(
-        "{:<8} {:>5} {:>5} {:>14} {:>14} {:>14}  (ms per detection, {} samples)",
-        "preset", "iters", "batch", "median", "min", "max", args.samples
+        "{:<8} {:>5} {:>5} {:>12} {:>10} {:>10} {:>12}  (ms per detection, {} samples; cpu = all threads)",
+        "preset", "iters", "batch", "median", "min", "max", "cpu median", args.samples
     );
     for preset in presets {
         let cfg = match preset {
@@ -155,24 +169,30 @@ pub fn run(args: Args) -> Result<()> {
                     // steps then run on fewer detections, so say so next to the figure.
                     eprintln!("note: {} of {batch} detections failed ({})", failed.len(), failed[0]);
                 }
-                let per_detection_ms: Vec<f64> = (0..args.samples)
-                    .map(|_| {
-                        let start = Instant::now();
-                        let out = refiner.refine_batch(&Camera::REAL275, &dets, &options);
-                        std::hint::black_box(out);
-                        start.elapsed().as_secs_f64() * 1e3 / batch as f64
-                    })
-                    .collect();
-                let min = per_detection_ms.iter().copied().fold(f64::INFINITY, f64::min);
-                let max = per_detection_ms.iter().copied().fold(0.0, f64::max);
+                let mut wall_ms = Vec::with_capacity(args.samples);
+                let mut cpu_ms = Vec::with_capacity(args.samples);
+                for _ in 0..args.samples {
+                    let cpu0 = process_cpu_ns();
+                    let start = Instant::now();
+                    let out = refiner.refine_batch(&Camera::REAL275, &dets, &options);
+                    std::hint::black_box(out);
+                    wall_ms.push(start.elapsed().as_secs_f64() * 1e3 / batch as f64);
+                    if let (Some(a), Some(b)) = (cpu0, process_cpu_ns()) {
+                        cpu_ms.push(b.saturating_sub(a) as f64 * 1e-6 / batch as f64);
+                    }
+                }
+                let min = wall_ms.iter().copied().fold(f64::INFINITY, f64::min);
+                let max = wall_ms.iter().copied().fold(0.0, f64::max);
+                let cpu = if cpu_ms.len() == wall_ms.len() { format!("{:.2}", median(cpu_ms)) } else { "-".into() };
                 println!(
-                    "{:<8} {:>5} {:>5} {:>14.2} {:>14.2} {:>14.2}",
+                    "{:<8} {:>5} {:>5} {:>12.2} {:>10.2} {:>10.2} {:>12}",
                     format!("{preset:?}").to_lowercase(),
                     iterations,
                     batch,
-                    median(per_detection_ms),
+                    median(wall_ms),
                     min,
-                    max
+                    max,
+                    cpu
                 );
             }
         }
