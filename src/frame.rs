@@ -671,7 +671,7 @@ mod tests {
 
     #[test]
     fn ground_truth_round_trips_with_handle() {
-        let objs = vec![
+        let objs = [
             GroundTruthObject { id: "g0".into(), class: "mug".into(), estimate: est(), handle_visible: Some(false) },
             GroundTruthObject { id: "g1".into(), class: "bowl".into(), estimate: est(), handle_visible: None },
         ];

@@ -251,10 +251,8 @@ fn truncated_and_corrupt_bags_yield_what_precedes_the_damage() {
     for pos in (8..bytes.len()).step_by(bytes.len() / 37) {
         let mut bad = bytes.clone();
         bad[pos] ^= 0x5a;
-        for r in BagReader::new(&bad[..]) {
-            if let Ok(m) = r {
-                let _ = m.decode::<PointCloud2>();
-            }
+        for m in BagReader::new(&bad[..]).flatten() {
+            let _ = m.decode::<PointCloud2>();
         }
     }
     // A length field claiming far more than the limit fails without allocating it.

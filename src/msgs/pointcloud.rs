@@ -239,7 +239,7 @@ pub fn encode_xyz_with(
         PointField::FLOAT64 => 8,
         d => return Err(LayoutError(format!("datatype {d} is not FLOAT32 or FLOAT64"))),
     };
-    if layout.height == 0 || points.len() % layout.height as usize != 0 {
+    if layout.height == 0 || !points.len().is_multiple_of(layout.height as usize) {
         return Err(LayoutError(format!(
             "{} points do not split into {} rows",
             points.len(),
