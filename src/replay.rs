@@ -155,6 +155,10 @@ struct Run<'a> {
 
 const MAX_PROBLEMS: usize = 10;
 
+/// Messages held to restore log-time order in bags merged from several recordings
+/// (camera_info is "the latest", so order matters for it).
+const REORDER_WINDOW: usize = 16;
+
 impl Run<'_> {
     fn problem(&mut self, msg: &BagMessage, e: BagError) {
         self.summary.undecodable += 1;
@@ -298,7 +302,8 @@ pub fn replay(
     let file = File::open(input).map_err(|source| BagError::Io { path: input.display().to_string(), source })?;
     let size = file.metadata().map(|m| m.len()).unwrap_or(0);
     let count = Arc::new(AtomicU64::new(0));
-    let reader = BagReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() });
+    let reader = BagReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() })
+        .in_log_time_order(REORDER_WINDOW);
     let mut run = Run {
         refiner,
         options: *options,

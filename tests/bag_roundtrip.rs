@@ -259,3 +259,30 @@ fn truncated_and_corrupt_bags_yield_what_precedes_the_damage() {
     let results: Vec<_> = BagReader::with_record_limit(&bytes[..], 64).collect();
     assert!(results.last().unwrap().is_err());
 }
+
+#[test]
+fn reorders_by_log_time_within_a_window() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("shuffled.mcap");
+    let mut w = BagWriter::create(&bag).unwrap();
+    let times = [5u64, 3, 4, 1, 2, 9, 7, 8, 6, 6];
+    for (i, t) in times.iter().enumerate() {
+        w.write("/t", *t, &header(i as u32)).unwrap();
+    }
+    w.finish().unwrap();
+    let got: Vec<(u64, u32)> = BagReader::open(&bag)
+        .unwrap()
+        .in_log_time_order(4)
+        .map(|m| {
+            let m = m.unwrap();
+            (m.log_time(), m.decode::<Header>().unwrap().stamp.nanosec - 123_456_789)
+        })
+        .collect();
+    // Equal times keep file order (messages 8 and 9 both at 6).
+    assert_eq!(got, vec![(1, 3), (2, 4), (3, 1), (4, 2), (5, 0), (6, 8), (6, 9), (7, 6), (8, 7), (9, 5)]);
+    // A truncated file: the messages before the damage, in order, then the error.
+    let bytes = std::fs::read(&bag).unwrap();
+    let r: Vec<_> = BagReader::new(&bytes[..bytes.len() - 40]).in_log_time_order(4).collect();
+    assert!(r.last().unwrap().is_err());
+    assert!(r[..r.len() - 1].iter().all(|m| m.is_ok()));
+}

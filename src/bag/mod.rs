@@ -10,7 +10,8 @@
 //!   time the message was received (we use its header stamp), in zstd chunks.
 //!
 //! [`BagWriter`] writes typed messages (and copies raw ones); [`BagReader`] streams
-//! messages in file order with bounded memory and turns a truncated or corrupt file into
+//! messages in file order (or, with a bounded reorder window, log-time order) with
+//! bounded memory and turns a truncated or corrupt file into
 //! the messages before the damage plus one error.
 
 mod qos;
@@ -18,7 +19,7 @@ mod reader;
 mod writer;
 
 pub use qos::{Durability, History, Qos, Reliability};
-pub use reader::{BagMessage, BagReader, DEFAULT_RECORD_LIMIT};
+pub use reader::{BagMessage, BagReader, LogTimeOrdered, DEFAULT_RECORD_LIMIT};
 pub use writer::{BagWriter, DEFAULT_CHUNK_SIZE};
 
 /// The MCAP profile of ROS 2 bags.

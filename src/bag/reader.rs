@@ -2,6 +2,8 @@
 
 use super::{BagError, MESSAGE_ENCODING};
 use crate::msgs::{from_cdr, RosMessage};
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
@@ -100,6 +102,66 @@ impl<R: Read> BagReader<R> {
     pub fn with_record_limit(source: R, limit: usize) -> Self {
         let options = mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(limit);
         BagReader { inner: mcap::io::MessageReader::new_with_options(source, options) }
+    }
+}
+
+impl<R: Read> BagReader<R> {
+    /// Yields the messages in log-time order even where the file's order strays from it
+    /// by fewer than `window` messages (the reorder buffer holds that many). rosbag2 and
+    /// our writer write in log-time order already; this serves bags merged or recorded
+    /// from several sources. An error still comes after every message read before it.
+    pub fn in_log_time_order(self, window: usize) -> LogTimeOrdered<R> {
+        LogTimeOrdered { inner: self, window: window.max(1), heap: BinaryHeap::new(), error: None, seq: 0 }
+    }
+}
+
+/// A bag's messages in log-time order (see [`BagReader::in_log_time_order`]).
+pub struct LogTimeOrdered<R: Read> {
+    inner: BagReader<R>,
+    window: usize,
+    heap: BinaryHeap<Reverse<(u64, u64, Queued)>>,
+    error: Option<BagError>,
+    seq: u64,
+}
+
+/// A message in the reorder buffer; ties in log time keep file order via the sequence.
+struct Queued(BagMessage);
+
+impl PartialEq for Queued {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+impl Eq for Queued {}
+impl PartialOrd for Queued {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Queued {
+    fn cmp(&self, _: &Self) -> std::cmp::Ordering {
+        std::cmp::Ordering::Equal
+    }
+}
+
+impl<R: Read> Iterator for LogTimeOrdered<R> {
+    type Item = Result<BagMessage, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        while self.error.is_none() && self.heap.len() < self.window {
+            match self.inner.next() {
+                Some(Ok(m)) => {
+                    self.heap.push(Reverse((m.log_time(), self.seq, Queued(m))));
+                    self.seq += 1;
+                }
+                Some(Err(e)) => self.error = Some(e),
+                None => break,
+            }
+        }
+        match self.heap.pop() {
+            Some(Reverse((_, _, Queued(m)))) => Some(Ok(m)),
+            None => self.error.take().map(Err),
+        }
     }
 }
 
