@@ -80,7 +80,12 @@ impl Frame {
     /// The frame with every detection turned into a failure with `code` (e.g. the
     /// node's [`StatusCode::Dropped`] under overload), so it still gets its statuses.
     pub fn into_failed(mut self, code: StatusCode, reason: &str) -> Frame {
-        let failed = self.detections.drain(..).map(|d| Failure { id: d.id, class: d.class, code, reason: reason.to_string() });
+        let failed = self.detections.drain(..).map(|d| Failure {
+            id: d.id,
+            class: d.class,
+            code,
+            reason: reason.to_string(),
+        });
         let mut failures: Vec<Failure> = failed.collect();
         failures.append(&mut self.failures);
         self.scores.clear();
@@ -129,21 +134,40 @@ pub fn parse_detection(d: &Detection3D) -> Result<ParsedDetection, Failure> {
         id: d.id.clone(),
         class,
         score: first.hypothesis.score,
-        estimate: PoseEstimate { rotation, translation, size: d.bbox.size.into() },
+        estimate: PoseEstimate {
+            rotation,
+            translation,
+            size: d.bbox.size.into(),
+        },
     })
 }
 
 /// Builds a Detection3D in the layout's convention (pose in `results[0]` and in the box
 /// centre, size in the box) — for detectors, the REAL275 converter and our outputs.
-pub fn detection_message(header: &Header, id: &str, class: &str, estimate: &PoseEstimate, score: f64) -> Detection3D {
+pub fn detection_message(
+    header: &Header,
+    id: &str,
+    class: &str,
+    estimate: &PoseEstimate,
+    score: f64,
+) -> Detection3D {
     let pose = Pose::from_rotation_translation(&estimate.rotation, &estimate.translation);
     Detection3D {
         header: header.clone(),
         results: vec![ObjectHypothesisWithPose {
-            hypothesis: ObjectHypothesis { class_id: class.to_string(), score },
-            pose: PoseWithCovariance { pose, covariance: [0.0; 36] },
+            hypothesis: ObjectHypothesis {
+                class_id: class.to_string(),
+                score,
+            },
+            pose: PoseWithCovariance {
+                pose,
+                covariance: [0.0; 36],
+            },
         }],
-        bbox: BoundingBox3D { center: pose, size: estimate.size.into() },
+        bbox: BoundingBox3D {
+            center: pose,
+            size: estimate.size.into(),
+        },
         id: id.to_string(),
     }
 }
@@ -167,7 +191,10 @@ pub fn ground_truth_message(header: &Header, object: &GroundTruthObject) -> Dete
     let mut d = detection_message(header, &object.id, &object.class, &object.estimate, 1.0);
     if let Some(visible) = object.handle_visible {
         let mut second = d.results[0].clone();
-        second.hypothesis = ObjectHypothesis { class_id: HANDLE_VISIBLE.into(), score: if visible { 1.0 } else { 0.0 } };
+        second.hypothesis = ObjectHypothesis {
+            class_id: HANDLE_VISIBLE.into(),
+            score: if visible { 1.0 } else { 0.0 },
+        };
         d.results.push(second);
     }
     d
@@ -186,7 +213,12 @@ pub fn parse_ground_truth(msg: &Detection3DArray) -> (Vec<GroundTruthObject>, Ve
                     .skip(1)
                     .find(|r| r.hypothesis.class_id == HANDLE_VISIBLE)
                     .map(|r| r.hypothesis.score >= 0.5);
-                objects.push(GroundTruthObject { id: p.id, class: p.class, estimate: p.estimate, handle_visible });
+                objects.push(GroundTruthObject {
+                    id: p.id,
+                    class: p.class,
+                    estimate: p.estimate,
+                    handle_visible,
+                });
             }
             Err(f) => failures.push(f),
         }
@@ -218,7 +250,11 @@ pub struct Pairer {
 impl Pairer {
     /// A pairer holding at most `max_pending` incomplete frames (at least 1).
     pub fn new(max_pending: usize) -> Self {
-        Pairer { max_pending: max_pending.max(1), camera: None, pending: BTreeMap::new() }
+        Pairer {
+            max_pending: max_pending.max(1),
+            camera: None,
+            pending: BTreeMap::new(),
+        }
     }
 
     /// Records the latest camera_info (an unusable one makes later frames fail with
@@ -236,7 +272,14 @@ impl Pairer {
             // detections are reported rather than silently lost.
             let old = entry.detections.replace(msg).expect("checked");
             let mut out = self.complete_or_evict(stamp);
-            out.insert(0, self.orphan_detections(old, StatusCode::Timeout, "superseded by another Detection3DArray with the same stamp"));
+            out.insert(
+                0,
+                self.orphan_detections(
+                    old,
+                    StatusCode::Timeout,
+                    "superseded by another Detection3DArray with the same stamp",
+                ),
+            );
             return out;
         }
         entry.detections = Some(msg);
@@ -250,7 +293,14 @@ impl Pairer {
         if entry.clouds.is_some() {
             let old = entry.clouds.replace(msg).expect("checked");
             let mut out = self.complete_or_evict(stamp);
-            out.insert(0, orphan_clouds(old, StatusCode::Timeout, "superseded by another ObjectCloudArray with the same stamp"));
+            out.insert(
+                0,
+                orphan_clouds(
+                    old,
+                    StatusCode::Timeout,
+                    "superseded by another ObjectCloudArray with the same stamp",
+                ),
+            );
             return out;
         }
         entry.clouds = Some(msg);
@@ -267,14 +317,24 @@ impl Pairer {
     pub fn expire(&mut self, before: Time) -> Vec<Frame> {
         let keep = self.pending.split_off(&before);
         let old = std::mem::replace(&mut self.pending, keep);
-        old.into_values().map(|p| self.incomplete(p, StatusCode::Timeout, "the frame's other half did not arrive within the pairing wait")).collect()
+        old.into_values()
+            .map(|p| {
+                self.incomplete(
+                    p,
+                    StatusCode::Timeout,
+                    "the frame's other half did not arrive within the pairing wait",
+                )
+            })
+            .collect()
     }
 
     /// Ends the input: every incomplete frame comes back with its detections as
     /// [`StatusCode::NoCloud`] and its clouds as [`StatusCode::NoDetection`].
     pub fn finish(&mut self) -> Vec<Frame> {
         let old = std::mem::take(&mut self.pending);
-        old.into_values().map(|p| self.incomplete(p, StatusCode::NoCloud, "")).collect()
+        old.into_values()
+            .map(|p| self.incomplete(p, StatusCode::NoCloud, ""))
+            .collect()
     }
 
     fn complete_or_evict(&mut self, stamp: Time) -> Vec<Frame> {
@@ -287,7 +347,10 @@ impl Pairer {
         }
         while self.pending.len() > self.max_pending {
             let (_, p) = self.pending.pop_first().expect("non-empty");
-            let reason = format!("pairing buffer full ({} incomplete frames)", self.max_pending);
+            let reason = format!(
+                "pairing buffer full ({} incomplete frames)",
+                self.max_pending
+            );
             out.push(self.incomplete(p, StatusCode::Timeout, &reason));
         }
         out
@@ -298,18 +361,37 @@ impl Pairer {
     fn incomplete(&self, p: Pending, code: StatusCode, reason: &str) -> Frame {
         match (p.detections, p.clouds) {
             (Some(d), _) => {
-                let reason = if code == StatusCode::Timeout { reason.to_string() } else { format!("no ObjectCloudArray with stamp {}", fmt_stamp(&d.header.stamp)) };
+                let reason = if code == StatusCode::Timeout {
+                    reason.to_string()
+                } else {
+                    format!(
+                        "no ObjectCloudArray with stamp {}",
+                        fmt_stamp(&d.header.stamp)
+                    )
+                };
                 self.orphan_detections(d, code, &reason)
             }
             (None, Some(c)) => {
                 let (code, reason) = if code == StatusCode::Timeout {
                     (code, reason.to_string())
                 } else {
-                    (StatusCode::NoDetection, format!("no Detection3DArray with stamp {}", fmt_stamp(&c.header.stamp)))
+                    (
+                        StatusCode::NoDetection,
+                        format!(
+                            "no Detection3DArray with stamp {}",
+                            fmt_stamp(&c.header.stamp)
+                        ),
+                    )
                 };
                 orphan_clouds(c, code, &reason)
             }
-            (None, None) => Frame { header: Header::default(), camera: None, detections: vec![], scores: vec![], failures: vec![] },
+            (None, None) => Frame {
+                header: Header::default(),
+                camera: None,
+                detections: vec![],
+                scores: vec![],
+                failures: vec![],
+            },
         }
     }
 
@@ -319,12 +401,22 @@ impl Pairer {
             .iter()
             .map(|det| Failure {
                 id: det.id.clone(),
-                class: det.results.first().map(|r| r.hypothesis.class_id.clone()).unwrap_or_default(),
+                class: det
+                    .results
+                    .first()
+                    .map(|r| r.hypothesis.class_id.clone())
+                    .unwrap_or_default(),
                 code,
                 reason: reason.to_string(),
             })
             .collect();
-        Frame { header: d.header, camera: self.camera(), detections: vec![], scores: vec![], failures }
+        Frame {
+            header: d.header,
+            camera: self.camera(),
+            detections: vec![],
+            scores: vec![],
+            failures,
+        }
     }
 
     fn camera(&self) -> Option<Camera> {
@@ -332,7 +424,13 @@ impl Pairer {
     }
 
     fn pair(&self, dets: Detection3DArray, clouds: ObjectCloudArray) -> Frame {
-        let mut frame = Frame { header: dets.header.clone(), camera: self.camera(), detections: vec![], scores: vec![], failures: vec![] };
+        let mut frame = Frame {
+            header: dets.header.clone(),
+            camera: self.camera(),
+            detections: vec![],
+            scores: vec![],
+            failures: vec![],
+        };
         let mut by_id: HashMap<&str, usize> = HashMap::new();
         for (i, c) in clouds.clouds.iter().enumerate() {
             if by_id.insert(c.id.as_str(), i).is_some() {
@@ -350,14 +448,31 @@ impl Pairer {
             Some(Ok(_)) => None,
         };
         for det in &dets.detections {
-            let class = det.results.first().map(|r| r.hypothesis.class_id.clone()).unwrap_or_default();
-            let fail = |code, reason: String| Failure { id: det.id.clone(), class: class.clone(), code, reason };
+            let class = det
+                .results
+                .first()
+                .map(|r| r.hypothesis.class_id.clone())
+                .unwrap_or_default();
+            let fail = |code, reason: String| Failure {
+                id: det.id.clone(),
+                class: class.clone(),
+                code,
+                reason,
+            };
             let Some(&ci) = by_id.get(det.id.as_str()) else {
-                frame.failures.push(fail(StatusCode::NoCloud, format!("no cloud with id {:?} in the frame's ObjectCloudArray", det.id)));
+                frame.failures.push(fail(
+                    StatusCode::NoCloud,
+                    format!(
+                        "no cloud with id {:?} in the frame's ObjectCloudArray",
+                        det.id
+                    ),
+                ));
                 continue;
             };
             if let Some(reason) = &no_camera {
-                frame.failures.push(fail(StatusCode::NoCameraInfo, reason.clone()));
+                frame
+                    .failures
+                    .push(fail(StatusCode::NoCameraInfo, reason.clone()));
                 continue;
             }
             let parsed = match parse_detection(det) {
@@ -369,10 +484,17 @@ impl Pairer {
             };
             match decode_xyz(&clouds.clouds[ci].cloud) {
                 Ok(points) => {
-                    frame.detections.push(Detection { id: parsed.id, class: parsed.class, initial: parsed.estimate, points });
+                    frame.detections.push(Detection {
+                        id: parsed.id,
+                        class: parsed.class,
+                        initial: parsed.estimate,
+                        points,
+                    });
                     frame.scores.push(parsed.score);
                 }
-                Err(e) => frame.failures.push(fail(StatusCode::MalformedCloud, e.to_string())),
+                Err(e) => frame
+                    .failures
+                    .push(fail(StatusCode::MalformedCloud, e.to_string())),
             }
         }
         let det_ids: HashSet<&str> = dets.detections.iter().map(|d| d.id.as_str()).collect();
@@ -383,7 +505,10 @@ impl Pairer {
                     id: c.id.clone(),
                     class: String::new(),
                     code: StatusCode::NoDetection,
-                    reason: format!("no detection with id {:?} in the frame's Detection3DArray", c.id),
+                    reason: format!(
+                        "no detection with id {:?} in the frame's Detection3DArray",
+                        c.id
+                    ),
                 });
             }
         }
@@ -395,9 +520,20 @@ fn orphan_clouds(c: ObjectCloudArray, code: StatusCode, reason: &str) -> Frame {
     let failures = c
         .clouds
         .iter()
-        .map(|cl| Failure { id: cl.id.clone(), class: String::new(), code, reason: reason.to_string() })
+        .map(|cl| Failure {
+            id: cl.id.clone(),
+            class: String::new(),
+            code,
+            reason: reason.to_string(),
+        })
         .collect();
-    Frame { header: c.header, camera: None, detections: vec![], scores: vec![], failures }
+    Frame {
+        header: c.header,
+        camera: None,
+        detections: vec![],
+        scores: vec![],
+        failures,
+    }
 }
 
 fn fmt_stamp(t: &Time) -> String {
@@ -419,18 +555,33 @@ pub struct FrameOutput {
 pub fn pose_change(a: &PoseEstimate, b: &PoseEstimate) -> (f64, f64) {
     let r = a.rotation.transpose() * b.rotation;
     let cos = ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
-    (cos.acos().to_degrees(), (b.translation - a.translation).norm())
+    (
+        cos.acos().to_degrees(),
+        (b.translation - a.translation).norm(),
+    )
 }
 
 /// Builds a frame's output messages from the refiner's results (one per
 /// `frame.detections` entry, in order) and the frame's own failures.
-pub fn frame_outputs(frame: &Frame, results: &[Result<Refinement, RefineError>], elapsed: std::time::Duration) -> FrameOutput {
+pub fn frame_outputs(
+    frame: &Frame,
+    results: &[Result<Refinement, RefineError>],
+    elapsed: std::time::Duration,
+) -> FrameOutput {
     let elapsed = Duration::from(elapsed);
     let header = &frame.header;
-    let mut refined = Detection3DArray { header: header.clone(), detections: vec![] };
+    let mut refined = Detection3DArray {
+        header: header.clone(),
+        detections: vec![],
+    };
     let mut statuses = Vec::new();
     let mut markers = MarkerArray {
-        markers: vec![Marker { header: header.clone(), ns: "georef_refined".into(), action: Marker::DELETEALL, ..Default::default() }],
+        markers: vec![Marker {
+            header: header.clone(),
+            ns: "georef_refined".into(),
+            action: Marker::DELETEALL,
+            ..Default::default()
+        }],
     };
     let status = |id: &str, class: &str, code: StatusCode, reason: &str| RefinementStatus {
         header: header.clone(),
@@ -448,26 +599,52 @@ pub fn frame_outputs(frame: &Frame, results: &[Result<Refinement, RefineError>],
         match results.get(i) {
             Some(Ok(r)) => {
                 let Some(last) = r.trajectory.last() else {
-                    statuses.push(status(&det.id, &det.class, StatusCode::Internal, "refiner returned an empty trajectory"));
+                    statuses.push(status(
+                        &det.id,
+                        &det.class,
+                        StatusCode::Internal,
+                        "refiner returned an empty trajectory",
+                    ));
                     continue;
                 };
-                let (rot, trans): (Vec<f64>, Vec<f64>) = r.trajectory.windows(2).map(|w| pose_change(&w[0], &w[1])).unzip();
+                let (rot, trans): (Vec<f64>, Vec<f64>) = r
+                    .trajectory
+                    .windows(2)
+                    .map(|w| pose_change(&w[0], &w[1]))
+                    .unzip();
                 let mut s = status(&det.id, &det.class, StatusCode::Ok, "");
                 s.iterations = rot.len() as u32;
                 s.rotation_change_deg = rot;
                 s.translation_change_m = trans;
                 statuses.push(s);
-                refined.detections.push(detection_message(header, &det.id, r.category.name(), last, score));
-                markers.markers.push(box_marker(header, markers.markers.len() as i32, last));
+                refined.detections.push(detection_message(
+                    header,
+                    &det.id,
+                    r.category.name(),
+                    last,
+                    score,
+                ));
+                markers
+                    .markers
+                    .push(box_marker(header, markers.markers.len() as i32, last));
             }
             Some(Err(e)) => statuses.push(status(&det.id, &det.class, e.code, &e.reason)),
-            None => statuses.push(status(&det.id, &det.class, StatusCode::Internal, "refiner returned fewer results than detections")),
+            None => statuses.push(status(
+                &det.id,
+                &det.class,
+                StatusCode::Internal,
+                "refiner returned fewer results than detections",
+            )),
         }
     }
     for f in &frame.failures {
         statuses.push(status(&f.id, &f.class, f.code, &f.reason));
     }
-    FrameOutput { refined, statuses, markers }
+    FrameOutput {
+        refined,
+        statuses,
+        markers,
+    }
 }
 
 /// The 12 edges of a posed box as a LINE_LIST in the camera frame.
@@ -479,7 +656,11 @@ fn box_marker(header: &Header, id: i32, estimate: &PoseEstimate) -> Marker {
         for bit in [1usize, 2, 4] {
             if a & bit == 0 {
                 for p in [c[a], c[a | bit]] {
-                    points.push(Point { x: p.x, y: p.y, z: p.z });
+                    points.push(Point {
+                        x: p.x,
+                        y: p.y,
+                        z: p.z,
+                    });
                 }
             }
         }
@@ -491,8 +672,17 @@ fn box_marker(header: &Header, id: i32, estimate: &PoseEstimate) -> Marker {
         type_: Marker::LINE_LIST,
         action: Marker::ADD,
         pose: Pose::default(),
-        scale: Vector3 { x: 0.003, y: 0.0, z: 0.0 },
-        color: ColorRGBA { r: 0.1, g: 0.9, b: 0.2, a: 1.0 },
+        scale: Vector3 {
+            x: 0.003,
+            y: 0.0,
+            z: 0.0,
+        },
+        color: ColorRGBA {
+            r: 0.1,
+            g: 0.9,
+            b: 0.2,
+            a: 1.0,
+        },
         points,
         ..Default::default()
     }
@@ -506,17 +696,27 @@ mod tests {
     use nalgebra::{Matrix3, Point3, Vector3 as V3};
 
     fn hdr(sec: i32) -> Header {
-        Header { stamp: Time { sec, nanosec: 0 }, frame_id: "cam".into() }
+        Header {
+            stamp: Time { sec, nanosec: 0 },
+            frame_id: "cam".into(),
+        }
     }
 
     fn est() -> PoseEstimate {
-        PoseEstimate { rotation: Matrix3::identity(), translation: V3::new(0.0, 0.0, 1.0), size: V3::new(0.1, 0.2, 0.1) }
+        PoseEstimate {
+            rotation: Matrix3::identity(),
+            translation: V3::new(0.0, 0.0, 1.0),
+            size: V3::new(0.1, 0.2, 0.1),
+        }
     }
 
     fn dets(sec: i32, ids: &[&str]) -> Detection3DArray {
         Detection3DArray {
             header: hdr(sec),
-            detections: ids.iter().map(|id| detection_message(&hdr(sec), id, "mug", &est(), 0.8)).collect(),
+            detections: ids
+                .iter()
+                .map(|id| detection_message(&hdr(sec), id, "mug", &est(), 0.8))
+                .collect(),
         }
     }
 
@@ -524,7 +724,13 @@ mod tests {
         let pts = vec![Point3::new(0.0f32, 0.0, 1.0); 3];
         ObjectCloudArray {
             header: hdr(sec),
-            clouds: ids.iter().map(|id| ObjectCloud { id: id.to_string(), cloud: encode_xyz(hdr(sec), &pts) }).collect(),
+            clouds: ids
+                .iter()
+                .map(|id| ObjectCloud {
+                    id: id.to_string(),
+                    cloud: encode_xyz(hdr(sec), &pts),
+                })
+                .collect(),
         }
     }
 
@@ -555,8 +761,13 @@ mod tests {
         assert!(f.failures.is_empty());
         assert_eq!(p.pending(), 1);
         let rest = p.finish();
-        assert_eq!(codes(&rest[0]), vec![("x".to_string(), StatusCode::NoCloud)]);
-        assert!(rest[0].failures[0].reason.contains("no ObjectCloudArray with stamp 1."));
+        assert_eq!(
+            codes(&rest[0]),
+            vec![("x".to_string(), StatusCode::NoCloud)]
+        );
+        assert!(rest[0].failures[0]
+            .reason
+            .contains("no ObjectCloudArray with stamp 1."));
     }
 
     #[test]
@@ -567,7 +778,12 @@ mod tests {
         c.clouds[1].cloud.data.truncate(5);
         p.push_clouds(c);
         let mut d = dets(3, &["ok", "bad", "lonely", "nopose"]);
-        d.detections[3].results[0].pose.pose.orientation = crate::msgs::geometry_msgs::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 };
+        d.detections[3].results[0].pose.pose.orientation = crate::msgs::geometry_msgs::Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 0.0,
+        };
         let mut c2 = p.push_detections(d);
         let f = c2.pop().unwrap();
         assert_eq!(f.detections.len(), 1);
@@ -580,7 +796,11 @@ mod tests {
                 ("orphan".to_string(), StatusCode::NoDetection),
             ]
         );
-        assert!(f.failures[0].reason.contains("needs 36 bytes"), "{}", f.failures[0].reason);
+        assert!(
+            f.failures[0].reason.contains("needs 36 bytes"),
+            "{}",
+            f.failures[0].reason
+        );
     }
 
     #[test]
@@ -588,7 +808,13 @@ mod tests {
         let mut p = Pairer::new(8);
         p.push_clouds(clouds(1, &["a", "b"]));
         let out = p.push_detections(dets(1, &["a"]));
-        assert_eq!(codes(&out[0]), vec![("a".to_string(), StatusCode::NoCameraInfo), ("b".to_string(), StatusCode::NoDetection)]);
+        assert_eq!(
+            codes(&out[0]),
+            vec![
+                ("a".to_string(), StatusCode::NoCameraInfo),
+                ("b".to_string(), StatusCode::NoDetection)
+            ]
+        );
         let mut bad = info();
         bad.k[0] = 0.0;
         p.push_camera_info(&bad);
@@ -605,7 +831,10 @@ mod tests {
         d.detections[0].results.clear();
         p.push_clouds(clouds(4, &["a"]));
         let out = p.push_detections(d);
-        assert_eq!(codes(&out[0]), vec![("a".to_string(), StatusCode::UnknownClass)]);
+        assert_eq!(
+            codes(&out[0]),
+            vec![("a".to_string(), StatusCode::UnknownClass)]
+        );
     }
 
     #[test]
@@ -616,13 +845,22 @@ mod tests {
         assert!(p.push_clouds(clouds(2, &["b"])).is_empty());
         let evicted = p.push_detections(dets(3, &["c"]));
         assert_eq!(evicted.len(), 1);
-        assert_eq!(codes(&evicted[0]), vec![("a".to_string(), StatusCode::Timeout)]);
+        assert_eq!(
+            codes(&evicted[0]),
+            vec![("a".to_string(), StatusCode::Timeout)]
+        );
         assert!(evicted[0].failures[0].reason.contains("buffer full"));
         let expired = p.expire(Time { sec: 3, nanosec: 0 });
         assert_eq!(expired.len(), 1);
-        assert_eq!(codes(&expired[0]), vec![("b".to_string(), StatusCode::Timeout)]);
+        assert_eq!(
+            codes(&expired[0]),
+            vec![("b".to_string(), StatusCode::Timeout)]
+        );
         assert_eq!(p.pending(), 1);
-        assert_eq!(codes(&p.finish()[0]), vec![("c".to_string(), StatusCode::NoCloud)]);
+        assert_eq!(
+            codes(&p.finish()[0]),
+            vec![("c".to_string(), StatusCode::NoCloud)]
+        );
         assert_eq!(p.pending(), 0);
     }
 
@@ -634,7 +872,8 @@ mod tests {
         let frame = p.push_detections(dets(5, &["a", "b"])).pop().unwrap();
         let mut moved = est();
         moved.translation.x += 0.03;
-        moved.rotation = nalgebra::Rotation3::from_axis_angle(&V3::y_axis(), 10f64.to_radians()).into_inner();
+        moved.rotation =
+            nalgebra::Rotation3::from_axis_angle(&V3::y_axis(), 10f64.to_radians()).into_inner();
         let results = vec![
             Ok(Refinement {
                 id: "a".into(),
@@ -643,40 +882,94 @@ mod tests {
                 points_in: 3,
                 points_dropped: 0,
             }),
-            Err(RefineError { id: "b".into(), code: StatusCode::UnknownClass, reason: "no prior".into() }),
+            Err(RefineError {
+                id: "b".into(),
+                code: StatusCode::UnknownClass,
+                reason: "no prior".into(),
+            }),
         ];
         let out = frame_outputs(&frame, &results, std::time::Duration::from_millis(1500));
         assert_eq!(out.refined.header, frame.header);
         assert_eq!(out.refined.detections.len(), 1);
         let parsed = parse_detection(&out.refined.detections[0]).unwrap();
-        assert_eq!((parsed.id.as_str(), parsed.class.as_str(), parsed.score), ("a", "mug", 0.8));
+        assert_eq!(
+            (parsed.id.as_str(), parsed.class.as_str(), parsed.score),
+            ("a", "mug", 0.8)
+        );
         assert!((parsed.estimate.rotation - moved.rotation).abs().max() < 1e-9);
-        let s: Vec<(&str, u8)> = out.statuses.iter().map(|s| (s.id.as_str(), s.code)).collect();
-        assert_eq!(s, vec![("a", 0), ("b", StatusCode::UnknownClass as u8), ("orphan", StatusCode::NoDetection as u8)]);
+        let s: Vec<(&str, u8)> = out
+            .statuses
+            .iter()
+            .map(|s| (s.id.as_str(), s.code))
+            .collect();
+        assert_eq!(
+            s,
+            vec![
+                ("a", 0),
+                ("b", StatusCode::UnknownClass as u8),
+                ("orphan", StatusCode::NoDetection as u8)
+            ]
+        );
         assert_eq!(out.statuses[0].iterations, 2);
         assert!((out.statuses[0].rotation_change_deg[0] - 10.0).abs() < 1e-9);
         assert!((out.statuses[0].translation_change_m[0] - 0.03).abs() < 1e-12);
         assert_eq!(out.statuses[0].rotation_change_deg[1], 0.0);
         assert_eq!(out.statuses[1].reason, "no prior");
-        assert_eq!(out.statuses[0].elapsed, Duration { sec: 1, nanosec: 500_000_000 });
+        assert_eq!(
+            out.statuses[0].elapsed,
+            Duration {
+                sec: 1,
+                nanosec: 500_000_000
+            }
+        );
         assert_eq!(out.markers.markers.len(), 2);
         assert_eq!(out.markers.markers[0].action, Marker::DELETEALL);
         assert_eq!(out.markers.markers[1].points.len(), 24);
         let dropped = frame.into_failed(StatusCode::Dropped, "overload");
         let out = frame_outputs(&dropped, &[], std::time::Duration::ZERO);
-        let s: Vec<(&str, u8)> = out.statuses.iter().map(|s| (s.id.as_str(), s.code)).collect();
-        assert_eq!(s, vec![("a", 9), ("b", 9), ("orphan", StatusCode::NoDetection as u8)]);
+        let s: Vec<(&str, u8)> = out
+            .statuses
+            .iter()
+            .map(|s| (s.id.as_str(), s.code))
+            .collect();
+        assert_eq!(
+            s,
+            vec![
+                ("a", 9),
+                ("b", 9),
+                ("orphan", StatusCode::NoDetection as u8)
+            ]
+        );
         assert!(out.refined.detections.is_empty());
     }
 
     #[test]
     fn ground_truth_round_trips_with_handle() {
         let objs = [
-            GroundTruthObject { id: "g0".into(), class: "mug".into(), estimate: est(), handle_visible: Some(false) },
-            GroundTruthObject { id: "g1".into(), class: "bowl".into(), estimate: est(), handle_visible: None },
+            GroundTruthObject {
+                id: "g0".into(),
+                class: "mug".into(),
+                estimate: est(),
+                handle_visible: Some(false),
+            },
+            GroundTruthObject {
+                id: "g1".into(),
+                class: "bowl".into(),
+                estimate: est(),
+                handle_visible: None,
+            },
         ];
-        let msg = Detection3DArray { header: hdr(1), detections: objs.iter().map(|o| ground_truth_message(&hdr(1), o)).collect() };
-        assert_eq!(msg.detections[0].results[1].hypothesis.class_id, HANDLE_VISIBLE);
+        let msg = Detection3DArray {
+            header: hdr(1),
+            detections: objs
+                .iter()
+                .map(|o| ground_truth_message(&hdr(1), o))
+                .collect(),
+        };
+        assert_eq!(
+            msg.detections[0].results[1].hypothesis.class_id,
+            HANDLE_VISIBLE
+        );
         assert_eq!(msg.detections[0].results[0].hypothesis.score, 1.0);
         let (back, failures) = parse_ground_truth(&msg);
         assert!(failures.is_empty());

@@ -10,8 +10,9 @@
 use crate::bag::{BagError, BagMessage, BagReader, BagWriter};
 use crate::eval::{evaluate, FrameEval, GroundTruth, Metrics, Prediction};
 use crate::frame::{
-    frame_outputs, parse_detection, parse_ground_truth, Frame, Pairer, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS,
-    TOPIC_GROUND_TRUTH, TOPIC_MARKERS, TOPIC_OBJECT_CLOUDS, TOPIC_REFINED, TOPIC_STATUS,
+    frame_outputs, parse_detection, parse_ground_truth, Frame, Pairer, TOPIC_CAMERA_INFO,
+    TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_MARKERS, TOPIC_OBJECT_CLOUDS, TOPIC_REFINED,
+    TOPIC_STATUS,
 };
 use crate::geometry::{Category, PoseEstimate};
 use crate::msgs::builtin_interfaces::Time;
@@ -39,7 +40,10 @@ pub struct ReplayOptions {
 
 impl Default for ReplayOptions {
     fn default() -> Self {
-        ReplayOptions { refine: RefineOptions::default(), max_pending: 64 }
+        ReplayOptions {
+            refine: RefineOptions::default(),
+            max_pending: 64,
+        }
     }
 }
 
@@ -77,7 +81,11 @@ impl ReplaySummary {
         use std::fmt::Write;
         let mut s = String::new();
         let total: u64 = self.status_counts.values().sum();
-        let _ = writeln!(s, "{} input messages, {} frames refined, {} statuses", self.messages, self.frames_refined, total);
+        let _ = writeln!(
+            s,
+            "{} input messages, {} frames refined, {} statuses",
+            self.messages, self.frames_refined, total
+        );
         for code in STATUS_CODES {
             let n = self.count(code);
             if n > 0 {
@@ -85,16 +93,28 @@ impl ReplaySummary {
             }
         }
         if self.replaced > 0 {
-            let _ = writeln!(s, "{} messages of an earlier run's output topics replaced", self.replaced);
+            let _ = writeln!(
+                s,
+                "{} messages of an earlier run's output topics replaced",
+                self.replaced
+            );
         }
         if self.undecodable > 0 {
-            let _ = writeln!(s, "{} input messages could not be decoded:", self.undecodable);
+            let _ = writeln!(
+                s,
+                "{} input messages could not be decoded:",
+                self.undecodable
+            );
             for p in &self.problems {
                 let _ = writeln!(s, "  {p}");
             }
         }
         if self.ground_truth_skipped > 0 {
-            let _ = writeln!(s, "{} ground-truth entries skipped (unknown class or unusable pose)", self.ground_truth_skipped);
+            let _ = writeln!(
+                s,
+                "{} ground-truth entries skipped (unknown class or unusable pose)",
+                self.ground_truth_skipped
+            );
         }
         if let Some(e) = &self.input_error {
             let _ = writeln!(s, "WARNING: the input bag is damaged; everything before the damage was processed: {e}");
@@ -172,7 +192,9 @@ impl Run<'_> {
             let results = match (&frame.camera, frame.detections.is_empty()) {
                 (Some(camera), false) => {
                     let start = Instant::now();
-                    let r = self.refiner.refine_batch(camera, &frame.detections, &self.options.refine);
+                    let r =
+                        self.refiner
+                            .refine_batch(camera, &frame.detections, &self.options.refine);
                     self.summary.frames_refined += 1;
                     (r, start.elapsed())
                 }
@@ -217,7 +239,14 @@ impl Run<'_> {
                         .filter_map(|det| parse_detection(det).ok())
                         .filter_map(|p| {
                             let category = p.class.parse::<Category>().ok()?;
-                            Some((p.id, Prediction { category, pose: p.estimate, score: p.score }))
+                            Some((
+                                p.id,
+                                Prediction {
+                                    category,
+                                    pose: p.estimate,
+                                    score: p.score,
+                                },
+                            ))
                         })
                         .collect();
                     let frames = pairer.push_detections(d);
@@ -233,7 +262,11 @@ impl Run<'_> {
                     for o in objects {
                         match o.class.parse::<Category>() {
                             // A mug whose visibility is not stated is scored strictly.
-                            Ok(category) => gt.push(GroundTruth { category, pose: o.estimate, handle_visible: o.handle_visible.unwrap_or(true) }),
+                            Ok(category) => gt.push(GroundTruth {
+                                category,
+                                pose: o.estimate,
+                                handle_visible: o.handle_visible.unwrap_or(true),
+                            }),
                             Err(_) => self.summary.ground_truth_skipped += 1,
                         }
                     }
@@ -255,8 +288,11 @@ impl Run<'_> {
     /// The metrics rows; detections that were not refined keep their initial pose in
     /// every row, so the rows differ only by what refinement changed.
     fn metrics(&self) -> Option<Vec<(String, Metrics)>> {
-        let annotated: Vec<(&Time, &EvalFrame, &Vec<GroundTruth>)> =
-            self.eval.iter().filter_map(|(t, e)| e.gt.as_ref().map(|gt| (t, e, gt))).collect();
+        let annotated: Vec<(&Time, &EvalFrame, &Vec<GroundTruth>)> = self
+            .eval
+            .iter()
+            .filter_map(|(t, e)| e.gt.as_ref().map(|gt| (t, e, gt)))
+            .collect();
         if annotated.is_empty() {
             return None;
         }
@@ -283,7 +319,11 @@ impl Run<'_> {
                         .collect(),
                 })
                 .collect();
-            let label = if step == 0 { "initial".to_string() } else { format!("iteration {step}") };
+            let label = if step == 0 {
+                "initial".to_string()
+            } else {
+                format!("iteration {step}")
+            };
             rows.push((label, evaluate(&frames)));
         }
         Some(rows)
@@ -299,11 +339,17 @@ pub fn replay(
     options: &ReplayOptions,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<ReplaySummary, ReplayError> {
-    let file = File::open(input).map_err(|source| BagError::Io { path: input.display().to_string(), source })?;
+    let file = File::open(input).map_err(|source| BagError::Io {
+        path: input.display().to_string(),
+        source,
+    })?;
     let size = file.metadata().map(|m| m.len()).unwrap_or(0);
     let count = Arc::new(AtomicU64::new(0));
-    let reader = BagReader::new(Counting { inner: BufReader::with_capacity(1 << 20, file), count: count.clone() })
-        .in_log_time_order(REORDER_WINDOW);
+    let reader = BagReader::new(Counting {
+        inner: BufReader::with_capacity(1 << 20, file),
+        count: count.clone(),
+    })
+    .in_log_time_order(REORDER_WINDOW);
     let mut run = Run {
         refiner,
         options: *options,
@@ -322,7 +368,8 @@ pub fn replay(
                 progress(count.load(Ordering::Relaxed), size);
             }
             Err(e) => {
-                run.summary.input_error = Some(format!("after {} messages: {e}", run.summary.messages));
+                run.summary.input_error =
+                    Some(format!("after {} messages: {e}", run.summary.messages));
                 break;
             }
         }
@@ -331,7 +378,9 @@ pub fn replay(
     run.frames(rest, last_time)?;
     run.summary.metrics = run.metrics();
     progress(size, size);
-    let Run { out, mut summary, .. } = run;
+    let Run {
+        out, mut summary, ..
+    } = run;
     out.finish()?;
     summary.problems.truncate(MAX_PROBLEMS);
     Ok(summary)

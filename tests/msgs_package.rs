@@ -17,7 +17,10 @@ fn fields(text: &str) -> Vec<(String, String)> {
         .filter(|l| !l.is_empty() && !l.contains('='))
         .map(|l| {
             let mut it = l.split_whitespace();
-            (it.next().unwrap().to_string(), it.next().unwrap().to_string())
+            (
+                it.next().unwrap().to_string(),
+                it.next().unwrap().to_string(),
+            )
         })
         .collect()
 }
@@ -26,7 +29,12 @@ fn check<M: RosMessage + Default>() {
     let name = M::DEFINITION.name;
     let path = pkg().join("msg").join(format!("{name}.msg"));
     let text = std::fs::read_to_string(&path).unwrap();
-    assert_eq!(M::DEFINITION.text, text, "{name}: embedded definition differs from {}", path.display());
+    assert_eq!(
+        M::DEFINITION.text,
+        text,
+        "{name}: embedded definition differs from {}",
+        path.display()
+    );
     let value = serde_json::to_value(M::default()).unwrap();
     let obj = value.as_object().unwrap();
     let f = fields(&text);
@@ -69,14 +77,30 @@ fn package_builds_every_msg_with_its_dependencies() {
         .map(|e| e.unwrap().file_name().into_string().unwrap())
         .collect();
     files.sort();
-    assert_eq!(files, ["ObjectCloud.msg", "ObjectCloudArray.msg", "RefinementStatus.msg"]);
+    assert_eq!(
+        files,
+        [
+            "ObjectCloud.msg",
+            "ObjectCloudArray.msg",
+            "RefinementStatus.msg"
+        ]
+    );
     for f in &files {
-        assert!(cmake.contains(&format!("\"msg/{f}\"")), "{f} not in CMakeLists.txt");
+        assert!(
+            cmake.contains(&format!("\"msg/{f}\"")),
+            "{f} not in CMakeLists.txt"
+        );
         let text = std::fs::read_to_string(pkg().join("msg").join(f)).unwrap();
         for (ty, _) in fields(&text) {
             if let Some((dep, _)) = ty.split_once('/') {
-                assert!(package.contains(&format!("<depend>{dep}</depend>")), "{f}: {dep} missing from package.xml");
-                assert!(cmake.contains(&format!("find_package({dep} REQUIRED)")), "{f}: {dep} not found in CMakeLists.txt");
+                assert!(
+                    package.contains(&format!("<depend>{dep}</depend>")),
+                    "{f}: {dep} missing from package.xml"
+                );
+                assert!(
+                    cmake.contains(&format!("find_package({dep} REQUIRED)")),
+                    "{f}: {dep} not found in CMakeLists.txt"
+                );
             }
         }
     }

@@ -56,7 +56,9 @@ pub enum BagError {
         source: crate::msgs::CdrError,
     },
     /// A message's schema or encoding is not the one the caller asked for.
-    #[error("message on {topic} is {actual:?} (encoding {encoding:?}), expected {expected:?} as cdr")]
+    #[error(
+        "message on {topic} is {actual:?} (encoding {encoding:?}), expected {expected:?} as cdr"
+    )]
     WrongType {
         /// The topic.
         topic: String,

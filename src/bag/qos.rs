@@ -46,7 +46,12 @@ pub struct Qos {
 impl Default for Qos {
     /// The rclcpp default: keep last 10, reliable, volatile.
     fn default() -> Self {
-        Qos { history: History::KeepLast, depth: 10, reliability: Reliability::Reliable, durability: Durability::Volatile }
+        Qos {
+            history: History::KeepLast,
+            depth: 10,
+            reliability: Reliability::Reliable,
+            durability: Durability::Volatile,
+        }
     }
 }
 
@@ -55,8 +60,12 @@ const INFINITE: (u64, u64) = (9_223_372_036, 854_775_807);
 
 impl Qos {
     /// The sensor-data profile: keep last 5, best effort, volatile.
-    pub const SENSOR_DATA: Qos =
-        Qos { history: History::KeepLast, depth: 5, reliability: Reliability::BestEffort, durability: Durability::Volatile };
+    pub const SENSOR_DATA: Qos = Qos {
+        history: History::KeepLast,
+        depth: 5,
+        reliability: Reliability::BestEffort,
+        durability: Durability::Volatile,
+    };
 
     /// The YAML of a list holding this one profile, byte for byte as rosbag2 writes it.
     pub fn to_rosbag2_yaml(&self) -> String {
@@ -96,7 +105,9 @@ impl Qos {
                 current = Some(Qos::default());
             }
             let Some(q) = current.as_mut() else { continue };
-            let Some((key, value)) = line.split_once(':') else { continue };
+            let Some((key, value)) = line.split_once(':') else {
+                continue;
+            };
             let value = value.trim().trim_matches('"');
             match key.trim() {
                 "history" => match value {
@@ -133,7 +144,15 @@ mod tests {
 
     #[test]
     fn yaml_round_trips_and_reads_the_integer_form() {
-        for q in [Qos::default(), Qos::SENSOR_DATA, Qos { durability: Durability::TransientLocal, depth: 1, ..Qos::default() }] {
+        for q in [
+            Qos::default(),
+            Qos::SENSOR_DATA,
+            Qos {
+                durability: Durability::TransientLocal,
+                depth: 1,
+                ..Qos::default()
+            },
+        ] {
             assert_eq!(Qos::parse_rosbag2_yaml(&q.to_rosbag2_yaml()), vec![q]);
         }
         let old = "- history: 3\n  depth: 0\n  reliability: 2\n  durability: 1\n  deadline:\n    sec: 0\n    nsec: 0\n\
@@ -142,7 +161,13 @@ mod tests {
         assert_eq!(parsed.len(), 2);
         assert_eq!(parsed[0].reliability, Reliability::BestEffort);
         assert_eq!(parsed[0].durability, Durability::TransientLocal);
-        assert_eq!(parsed[1], Qos { depth: 7, ..Qos::default() });
+        assert_eq!(
+            parsed[1],
+            Qos {
+                depth: 7,
+                ..Qos::default()
+            }
+        );
         assert!(Qos::parse_rosbag2_yaml("").is_empty());
     }
 }

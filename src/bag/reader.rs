@@ -24,7 +24,12 @@ impl BagMessage {
 
     /// The schema name (`sensor_msgs/msg/PointCloud2`), empty when the channel has none.
     pub fn schema_name(&self) -> &str {
-        self.0.channel.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("")
+        self.0
+            .channel
+            .schema
+            .as_ref()
+            .map(|s| s.name.as_str())
+            .unwrap_or("")
     }
 
     /// Log time, ns since the epoch.
@@ -87,7 +92,10 @@ impl BagReader<BufReader<File>> {
     /// Opens a bag file.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
         let path = path.as_ref();
-        let file = File::open(path).map_err(|source| BagError::Io { path: path.display().to_string(), source })?;
+        let file = File::open(path).map_err(|source| BagError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         Ok(BagReader::new(BufReader::with_capacity(1 << 20, file)))
     }
 }
@@ -101,7 +109,9 @@ impl<R: Read> BagReader<R> {
     /// Reads with a custom limit on record and decompressed chunk sizes.
     pub fn with_record_limit(source: R, limit: usize) -> Self {
         let options = mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(limit);
-        BagReader { inner: mcap::io::MessageReader::new_with_options(source, options) }
+        BagReader {
+            inner: mcap::io::MessageReader::new_with_options(source, options),
+        }
     }
 }
 
@@ -111,7 +121,13 @@ impl<R: Read> BagReader<R> {
     /// our writer write in log-time order already; this serves bags merged or recorded
     /// from several sources. An error still comes after every message read before it.
     pub fn in_log_time_order(self, window: usize) -> LogTimeOrdered<R> {
-        LogTimeOrdered { inner: self, window: window.max(1), heap: BinaryHeap::new(), error: None, seq: 0 }
+        LogTimeOrdered {
+            inner: self,
+            window: window.max(1),
+            heap: BinaryHeap::new(),
+            error: None,
+            seq: 0,
+        }
     }
 }
 
@@ -169,6 +185,8 @@ impl<R: Read> Iterator for BagReader<R> {
     type Item = Result<BagMessage, BagError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        self.inner.next().map(|r| r.map(BagMessage).map_err(BagError::from))
+        self.inner
+            .next()
+            .map(|r| r.map(BagMessage).map_err(BagError::from))
     }
 }

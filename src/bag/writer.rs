@@ -1,6 +1,8 @@
 //! The bag writer.
 
-use super::{BagError, BagMessage, Qos, MESSAGE_ENCODING, PROFILE, QOS_METADATA_KEY, SCHEMA_ENCODING};
+use super::{
+    BagError, BagMessage, Qos, MESSAGE_ENCODING, PROFILE, QOS_METADATA_KEY, SCHEMA_ENCODING,
+};
 use crate::msgs::{to_cdr, RosMessage};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -30,7 +32,10 @@ impl BagWriter<BufWriter<File>> {
     /// Creates (or truncates) a bag file.
     pub fn create(path: impl AsRef<Path>) -> Result<Self, BagError> {
         let path = path.as_ref();
-        let file = File::create(path).map_err(|source| BagError::Io { path: path.display().to_string(), source })?;
+        let file = File::create(path).map_err(|source| BagError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
         BagWriter::new(BufWriter::new(file))
     }
 }
@@ -50,14 +55,24 @@ impl<W: Write + Seek> BagWriter<W> {
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(chunk_size.max(1)))
             .create(sink)?;
-        Ok(BagWriter { inner, channels: HashMap::new(), schemas: HashMap::new() })
+        Ok(BagWriter {
+            inner,
+            channels: HashMap::new(),
+            schemas: HashMap::new(),
+        })
     }
 
     /// Declares a topic of type `M` offered with `qos`. Optional: [`BagWriter::write`]
     /// declares unknown topics with [`Qos::default`]; declare first to record another QoS
     /// (camera_info is usually transient local, clouds often sensor-data).
     pub fn add_topic<M: RosMessage>(&mut self, topic: &str, qos: &Qos) -> Result<(), BagError> {
-        self.channel_for(topic, &M::ros_name(), M::schema_text().as_bytes(), Some(qos)).map(|_| ())
+        self.channel_for(
+            topic,
+            &M::ros_name(),
+            M::schema_text().as_bytes(),
+            Some(qos),
+        )
+        .map(|_| ())
     }
 
     fn channel_for(
@@ -79,23 +94,45 @@ impl<W: Write + Seek> BagWriter<W> {
             let schema_id = match self.schemas.get(type_name) {
                 Some(id) => *id,
                 None => {
-                    let id = self.inner.add_schema(type_name, SCHEMA_ENCODING, schema_text)?;
+                    let id = self
+                        .inner
+                        .add_schema(type_name, SCHEMA_ENCODING, schema_text)?;
                     self.schemas.insert(type_name.to_string(), id);
                     id
                 }
             };
             let mut metadata = BTreeMap::new();
-            metadata.insert(QOS_METADATA_KEY.to_string(), qos.copied().unwrap_or_default().to_rosbag2_yaml());
-            let id = self.inner.add_channel(schema_id, topic, MESSAGE_ENCODING, &metadata)?;
-            self.channels.insert(topic.to_string(), ChannelInfo { id, type_name: type_name.to_string(), sequence: 0 });
+            metadata.insert(
+                QOS_METADATA_KEY.to_string(),
+                qos.copied().unwrap_or_default().to_rosbag2_yaml(),
+            );
+            let id = self
+                .inner
+                .add_channel(schema_id, topic, MESSAGE_ENCODING, &metadata)?;
+            self.channels.insert(
+                topic.to_string(),
+                ChannelInfo {
+                    id,
+                    type_name: type_name.to_string(),
+                    sequence: 0,
+                },
+            );
         }
         Ok(self.channels.get_mut(topic).expect("inserted above"))
     }
 
     /// Writes one typed message; `log_time` is nanoseconds since the epoch (also used as
     /// its publish time).
-    pub fn write<M: RosMessage>(&mut self, topic: &str, log_time: u64, msg: &M) -> Result<(), BagError> {
-        let data = to_cdr(msg).map_err(|source| BagError::Encode { topic: topic.to_string(), source })?;
+    pub fn write<M: RosMessage>(
+        &mut self,
+        topic: &str,
+        log_time: u64,
+        msg: &M,
+    ) -> Result<(), BagError> {
+        let data = to_cdr(msg).map_err(|source| BagError::Encode {
+            topic: topic.to_string(),
+            source,
+        })?;
         let info = self.channel_for(topic, &M::ros_name(), M::schema_text().as_bytes(), None)?;
         let header = mcap::records::MessageHeader {
             channel_id: info.id,
@@ -125,11 +162,26 @@ impl<W: Write + Seek> BagWriter<W> {
             }
         } else {
             let schema_id = match &channel.schema {
-                Some(schema) => self.inner.add_schema(&schema.name, &schema.encoding, &schema.data)?,
+                Some(schema) => {
+                    self.inner
+                        .add_schema(&schema.name, &schema.encoding, &schema.data)?
+                }
                 None => 0,
             };
-            let id = self.inner.add_channel(schema_id, &channel.topic, &channel.message_encoding, &channel.metadata)?;
-            self.channels.insert(channel.topic.clone(), ChannelInfo { id, type_name, sequence: 0 });
+            let id = self.inner.add_channel(
+                schema_id,
+                &channel.topic,
+                &channel.message_encoding,
+                &channel.metadata,
+            )?;
+            self.channels.insert(
+                channel.topic.clone(),
+                ChannelInfo {
+                    id,
+                    type_name,
+                    sequence: 0,
+                },
+            );
         }
         let id = self.channels[&channel.topic].id;
         let header = mcap::records::MessageHeader {

@@ -49,14 +49,17 @@ fn shipped_model() -> PathBuf {
 impl RefinerArgs {
     /// Loads the priors and the model and builds the refiner.
     pub fn build(&self) -> anyhow::Result<Box<dyn PoseRefiner>> {
-        let mut priors = Priors::load_dir(&self.priors)
-            .with_context(|| format!("loading the category priors from {}", self.priors.display()))?;
+        let mut priors = Priors::load_dir(&self.priors).with_context(|| {
+            format!("loading the category priors from {}", self.priors.display())
+        })?;
         for spec in &self.prior {
             let (cat, file) = spec
                 .split_once('=')
                 .with_context(|| format!("--prior {spec:?}: expected CATEGORY=FILE"))?;
             let category: Category = cat.parse().with_context(|| format!("--prior {spec:?}"))?;
-            priors.set(category, Path::new(file)).with_context(|| format!("--prior {spec:?}"))?;
+            priors
+                .set(category, Path::new(file))
+                .with_context(|| format!("--prior {spec:?}"))?;
         }
         if self.method == Method::Icp {
             return Ok(Box::new(IcpRefiner::new(&priors, IcpConfig::default())));
@@ -68,7 +71,10 @@ impl RefinerArgs {
         } else {
             let path = self.model.clone().unwrap_or_else(shipped_model);
             if !path.exists() {
-                bail!("no model at {} (pass --model FILE, or --random-weights to test the plumbing)", path.display());
+                bail!(
+                    "no model at {} (pass --model FILE, or --random-weights to test the plumbing)",
+                    path.display()
+                );
             }
             let beside = Config::path_beside(&path);
             let cfg = if beside.exists() {
@@ -76,7 +82,8 @@ impl RefinerArgs {
             } else {
                 Config::paper()
             };
-            GeoRef::load(&cfg, &path, &device).with_context(|| format!("loading {}", path.display()))?
+            GeoRef::load(&cfg, &path, &device)
+                .with_context(|| format!("loading {}", path.display()))?
         };
         Ok(Box::new(GeoRefRefiner::new(model, priors, device)))
     }
@@ -111,21 +118,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let refiner = args.refiner.build()?;
     let options = ReplayOptions {
-        refine: RefineOptions { iterations: args.iterations as usize, seed: args.seed },
+        refine: RefineOptions {
+            iterations: args.iterations as usize,
+            seed: args.seed,
+        },
         max_pending: args.max_pending,
     };
     let bar = ProgressBar::new(0);
     bar.set_style(
-        ProgressStyle::with_template("{spinner} replay [{elapsed_precise}] {wide_bar} {bytes}/{total_bytes} ({eta})")
-            .expect("valid template"),
+        ProgressStyle::with_template(
+            "{spinner} replay [{elapsed_precise}] {wide_bar} {bytes}/{total_bytes} ({eta})",
+        )
+        .expect("valid template"),
     );
-    let summary = replay(&args.input, &args.out, refiner.as_ref(), &options, &mut |done, total| {
-        bar.set_length(total);
-        bar.set_position(done);
-    })
-    .with_context(|| format!("replaying {} into {}", args.input.display(), args.out.display()))?;
+    let summary = replay(
+        &args.input,
+        &args.out,
+        refiner.as_ref(),
+        &options,
+        &mut |done, total| {
+            bar.set_length(total);
+            bar.set_position(done);
+        },
+    )
+    .with_context(|| {
+        format!(
+            "replaying {} into {}",
+            args.input.display(),
+            args.out.display()
+        )
+    })?;
     bar.finish_and_clear();
-    println!("{} ({}) → {}", args.input.display(), refiner.name(), args.out.display());
+    println!(
+        "{} ({}) → {}",
+        args.input.display(),
+        refiner.name(),
+        args.out.display()
+    );
     print!("{}", summary.report());
     Ok(())
 }

@@ -4,7 +4,9 @@ use super::{ros_message, Definition};
 use serde::{Deserialize, Serialize};
 
 /// `builtin_interfaces/msg/Time`: seconds and nanoseconds since the epoch.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize,
+)]
 pub struct Time {
     /// Seconds.
     pub sec: i32,
@@ -29,7 +31,9 @@ impl Time {
 }
 
 /// `builtin_interfaces/msg/Duration`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize,
+)]
 pub struct Duration {
     /// Seconds.
     pub sec: i32,
@@ -39,7 +43,10 @@ pub struct Duration {
 
 impl From<std::time::Duration> for Duration {
     fn from(d: std::time::Duration) -> Self {
-        Duration { sec: d.as_secs().min(i32::MAX as u64) as i32, nanosec: d.subsec_nanos() }
+        Duration {
+            sec: d.as_secs().min(i32::MAX as u64) as i32,
+            nanosec: d.subsec_nanos(),
+        }
     }
 }
 

@@ -41,7 +41,12 @@ pub struct Quaternion {
 
 impl Default for Quaternion {
     fn default() -> Self {
-        Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }
+        Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }
     }
 }
 
@@ -66,13 +71,20 @@ pub struct PoseWithCovariance {
 
 impl Default for PoseWithCovariance {
     fn default() -> Self {
-        PoseWithCovariance { pose: Pose::default(), covariance: [0.0; 36] }
+        PoseWithCovariance {
+            pose: Pose::default(),
+            covariance: [0.0; 36],
+        }
     }
 }
 
 impl From<NVector3<f64>> for Vector3 {
     fn from(v: NVector3<f64>) -> Self {
-        Vector3 { x: v.x, y: v.y, z: v.z }
+        Vector3 {
+            x: v.x,
+            y: v.y,
+            z: v.z,
+        }
     }
 }
 
@@ -88,8 +100,17 @@ impl Pose {
     pub fn from_rotation_translation(rotation: &Matrix3<f64>, translation: &NVector3<f64>) -> Pose {
         let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(rotation));
         Pose {
-            position: Point { x: translation.x, y: translation.y, z: translation.z },
-            orientation: Quaternion { x: q.i, y: q.j, z: q.k, w: q.w },
+            position: Point {
+                x: translation.x,
+                y: translation.y,
+                z: translation.z,
+            },
+            orientation: Quaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            },
         }
     }
 
@@ -171,7 +192,12 @@ mod tests {
         assert!((r - r2).abs().max() < 1e-12);
         assert_eq!(t, t2);
         let mut zero = pose;
-        zero.orientation = Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 };
+        zero.orientation = Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 0.0,
+        };
         assert!(zero.to_rotation_translation().is_none());
         let mut nan = pose;
         nan.position.x = f64::NAN;

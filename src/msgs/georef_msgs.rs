@@ -114,8 +114,10 @@ mod tests {
                 constants.push((name, value.trim().parse::<u8>().unwrap()));
             }
         }
-        let expected: Vec<(String, u8)> =
-            STATUS_CODES.iter().map(|c| (c.name().to_ascii_uppercase(), *c as u8)).collect();
+        let expected: Vec<(String, u8)> = STATUS_CODES
+            .iter()
+            .map(|c| (c.name().to_ascii_uppercase(), *c as u8))
+            .collect();
         assert_eq!(constants, expected);
         // A new StatusCode variant breaks this match until STATUS_CODES lists it.
         for c in STATUS_CODES {
@@ -134,9 +136,15 @@ mod tests {
                 | StatusCode::Internal => {}
             }
         }
-        let s = RefinementStatus { code: 7, ..Default::default() };
+        let s = RefinementStatus {
+            code: 7,
+            ..Default::default()
+        };
         assert_eq!(s.status_code(), Some(StatusCode::MalformedCloud));
-        let s = RefinementStatus { code: 200, ..Default::default() };
+        let s = RefinementStatus {
+            code: 200,
+            ..Default::default()
+        };
         assert_eq!(s.status_code(), None);
     }
 }

@@ -72,7 +72,9 @@ fn append_recursive(def: &Definition, seen: &mut HashSet<String>, out: &mut Stri
 }
 
 /// A ROS 2 message type: its names and definition, and serde for its CDR form.
-pub trait RosMessage: Serialize + DeserializeOwned + Clone + std::fmt::Debug + Send + Sync + 'static {
+pub trait RosMessage:
+    Serialize + DeserializeOwned + Clone + std::fmt::Debug + Send + Sync + 'static
+{
     /// The type's definition (and, through it, its dependencies').
     const DEFINITION: &'static Definition;
 
@@ -83,7 +85,11 @@ pub trait RosMessage: Serialize + DeserializeOwned + Clone + std::fmt::Debug + S
 
     /// The DDS type name ROS 2 uses on the wire, `package::msg::dds_::Type_`.
     fn dds_type_name() -> String {
-        format!("{}::msg::dds_::{}_", Self::DEFINITION.package, Self::DEFINITION.name)
+        format!(
+            "{}::msg::dds_::{}_",
+            Self::DEFINITION.package,
+            Self::DEFINITION.name
+        )
     }
 
     /// The full `ros2msg` schema text with dependencies (see [`Definition::full_text`]).
@@ -102,7 +108,9 @@ pub enum CdrError {
     #[error("CDR payload of {0} bytes is shorter than its 4-byte encapsulation header")]
     TooShort(usize),
     /// An encapsulation other than plain CDR (big or little endian).
-    #[error("unsupported CDR encapsulation {0:#04x}{1:02x} (expected plain CDR, 0x0000 or 0x0001)")]
+    #[error(
+        "unsupported CDR encapsulation {0:#04x}{1:02x} (expected plain CDR, 0x0000 or 0x0001)"
+    )]
     Encapsulation(u8, u8),
     /// The body did not match the type.
     #[error("CDR body does not decode as {type_name}: {source}")]
@@ -127,7 +135,10 @@ pub enum CdrError {
 pub fn to_cdr<M: RosMessage>(msg: &M) -> Result<Vec<u8>, CdrError> {
     let mut out = CDR_LE_HEADER.to_vec();
     cdr_encoding::to_writer::<M, byteorder::LittleEndian, _>(&mut out, msg).map_err(|source| {
-        CdrError::Encode { type_name: M::ros_name(), source }
+        CdrError::Encode {
+            type_name: M::ros_name(),
+            source,
+        }
     })?;
     Ok(out)
 }
@@ -143,9 +154,10 @@ pub fn from_cdr<M: RosMessage>(bytes: &[u8]) -> Result<M, CdrError> {
         (0x00, 0x00) => cdr_encoding::from_bytes::<M, byteorder::BigEndian>(body),
         (a, b) => return Err(CdrError::Encapsulation(a, b)),
     };
-    result
-        .map(|(msg, _)| msg)
-        .map_err(|source| CdrError::Body { type_name: M::ros_name(), source })
+    result.map(|(msg, _)| msg).map_err(|source| CdrError::Body {
+        type_name: M::ros_name(),
+        source,
+    })
 }
 
 /// serde for `uint8[]` fields: one length-prefixed block instead of one call per byte.
@@ -217,13 +229,17 @@ pub(crate) mod big_array {
         fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<[f64; N], A::Error> {
             let mut out = [0.0; N];
             for (i, slot) in out.iter_mut().enumerate() {
-                *slot = seq.next_element()?.ok_or_else(|| A::Error::invalid_length(i, &self))?;
+                *slot = seq
+                    .next_element()?
+                    .ok_or_else(|| A::Error::invalid_length(i, &self))?;
             }
             Ok(out)
         }
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
+    pub fn deserialize<'de, D: Deserializer<'de>, const N: usize>(
+        d: D,
+    ) -> Result<[f64; N], D::Error> {
         d.deserialize_tuple(N, ArrayVisitor::<N>(PhantomData))
     }
 }
@@ -251,7 +267,13 @@ mod tests {
         for def in all_definitions() {
             let mut parsed: Vec<String> = field_types(def.text)
                 .into_iter()
-                .map(|t| if t.contains('/') { t } else { format!("{}/{}", def.package, t) })
+                .map(|t| {
+                    if t.contains('/') {
+                        t
+                    } else {
+                        format!("{}/{}", def.package, t)
+                    }
+                })
                 .collect();
             parsed.sort();
             parsed.dedup();
@@ -324,7 +346,10 @@ mod tests {
         let marker = visualization_msgs::Marker::schema_text();
         assert_eq!(marker.matches("MSG: std_msgs/Header\n").count(), 1);
         assert_eq!(marker.matches("MSG: builtin_interfaces/Time\n").count(), 1);
-        assert_eq!(sensor_msgs::PointCloud2::ros_name(), "sensor_msgs/msg/PointCloud2");
+        assert_eq!(
+            sensor_msgs::PointCloud2::ros_name(),
+            "sensor_msgs/msg/PointCloud2"
+        );
         assert_eq!(
             sensor_msgs::PointCloud2::dds_type_name(),
             "sensor_msgs::msg::dds_::PointCloud2_"
@@ -342,10 +367,16 @@ mod tests {
         // sec, nanosec, then the string length (7 incl. NUL) and its bytes.
         assert_eq!(&bytes[4..16], &[5, 0, 0, 0, 7, 0, 0, 0, 7, 0, 0, 0]);
         assert_eq!(from_cdr::<std_msgs::Header>(&bytes).unwrap(), h);
-        assert!(matches!(from_cdr::<std_msgs::Header>(&bytes[..2]), Err(CdrError::TooShort(2))));
+        assert!(matches!(
+            from_cdr::<std_msgs::Header>(&bytes[..2]),
+            Err(CdrError::TooShort(2))
+        ));
         let mut bad = bytes.clone();
         bad[1] = 0x07;
-        assert!(matches!(from_cdr::<std_msgs::Header>(&bad), Err(CdrError::Encapsulation(0, 7))));
+        assert!(matches!(
+            from_cdr::<std_msgs::Header>(&bad),
+            Err(CdrError::Encapsulation(0, 7))
+        ));
         assert!(matches!(
             from_cdr::<std_msgs::Header>(&bytes[..bytes.len() - 3]),
             Err(CdrError::Body { .. })

@@ -63,7 +63,9 @@ pub enum CloudError {
         points: u64,
     },
     /// A row shorter than its points.
-    #[error("PointCloud2 row_step {row_step} is less than width {width} × point_step {point_step}")]
+    #[error(
+        "PointCloud2 row_step {row_step} is less than width {width} × point_step {point_step}"
+    )]
     RowStepTooSmall {
         /// Bytes per row.
         row_step: u32,
@@ -96,10 +98,11 @@ fn validate(cloud: &PointCloud2) -> Result<XyzLayout, CloudError> {
         if cloud.fields[..i].iter().any(|g| g.name == f.name) {
             return Err(CloudError::DuplicateField(f.name.clone()));
         }
-        let size = PointField::datatype_size(f.datatype).ok_or_else(|| CloudError::UnknownDatatype {
-            name: f.name.clone(),
-            datatype: f.datatype,
-        })?;
+        let size =
+            PointField::datatype_size(f.datatype).ok_or_else(|| CloudError::UnknownDatatype {
+                name: f.name.clone(),
+                datatype: f.datatype,
+            })?;
         let start = f.offset as u64;
         let end = start + size as u64 * f.count as u64;
         if end > point_step as u64 {
@@ -111,14 +114,25 @@ fn validate(cloud: &PointCloud2) -> Result<XyzLayout, CloudError> {
             });
         }
         if let Some((other, _, _)) = extents.iter().find(|(_, s, e)| start < *e && *s < end) {
-            return Err(CloudError::OverlappingFields { a: other.to_string(), b: f.name.clone() });
+            return Err(CloudError::OverlappingFields {
+                a: other.to_string(),
+                b: f.name.clone(),
+            });
         }
         extents.push((&f.name, start, end));
     }
-    let mut layout = XyzLayout { offsets: [0; 3], float64: [false; 3] };
+    let mut layout = XyzLayout {
+        offsets: [0; 3],
+        float64: [false; 3],
+    };
     for (axis, name) in ["x", "y", "z"].into_iter().enumerate() {
-        let f = cloud.fields.iter().find(|f| f.name == name).ok_or(CloudError::MissingField(name))?;
-        if !(f.datatype == PointField::FLOAT32 || f.datatype == PointField::FLOAT64) || f.count == 0 {
+        let f = cloud
+            .fields
+            .iter()
+            .find(|f| f.name == name)
+            .ok_or(CloudError::MissingField(name))?;
+        if !(f.datatype == PointField::FLOAT32 || f.datatype == PointField::FLOAT64) || f.count == 0
+        {
             return Err(CloudError::UnsupportedCoordinate {
                 name: f.name.clone(),
                 datatype: f.datatype,
@@ -141,7 +155,10 @@ fn validate(cloud: &PointCloud2) -> Result<XyzLayout, CloudError> {
     }
     let needed = cloud.row_step as u64 * cloud.height as u64;
     if needed > cloud.data.len() as u64 {
-        return Err(CloudError::DataTooShort { needed, actual: cloud.data.len() });
+        return Err(CloudError::DataTooShort {
+            needed,
+            actual: cloud.data.len(),
+        });
     }
     Ok(layout)
 }
@@ -162,7 +179,11 @@ pub fn decode_xyz(cloud: &PointCloud2) -> Result<Vec<Point3<f32>>, CloudError> {
         let o = layout.offsets[axis];
         if layout.float64[axis] {
             let b: [u8; 8] = rec[o..o + 8].try_into().expect("validated extent");
-            (if big { f64::from_be_bytes(b) } else { f64::from_le_bytes(b) }) as f32
+            (if big {
+                f64::from_be_bytes(b)
+            } else {
+                f64::from_le_bytes(b)
+            }) as f32
         } else {
             let b: [u8; 4] = rec[o..o + 4].try_into().expect("validated extent");
             if big {
@@ -172,8 +193,11 @@ pub fn decode_xyz(cloud: &PointCloud2) -> Result<Vec<Point3<f32>>, CloudError> {
             }
         }
     };
-    let (width, step, row_step) =
-        (cloud.width as usize, cloud.point_step as usize, cloud.row_step as usize);
+    let (width, step, row_step) = (
+        cloud.width as usize,
+        cloud.point_step as usize,
+        cloud.row_step as usize,
+    );
     let mut out = Vec::with_capacity(width * cloud.height as usize);
     for row in 0..cloud.height as usize {
         let row_bytes = &cloud.data[row * row_step..row * row_step + width * step];
@@ -237,7 +261,11 @@ pub fn encode_xyz_with(
     let size = match layout.datatype {
         PointField::FLOAT32 => 4u32,
         PointField::FLOAT64 => 8,
-        d => return Err(LayoutError(format!("datatype {d} is not FLOAT32 or FLOAT64"))),
+        d => {
+            return Err(LayoutError(format!(
+                "datatype {d} is not FLOAT32 or FLOAT64"
+            )))
+        }
     };
     if layout.height == 0 || !points.len().is_multiple_of(layout.height as usize) {
         return Err(LayoutError(format!(
@@ -249,7 +277,12 @@ pub fn encode_xyz_with(
     let fields: Vec<PointField> = ["x", "y", "z"]
         .iter()
         .zip(layout.offsets)
-        .map(|(n, offset)| PointField { name: n.to_string(), offset, datatype: layout.datatype, count: 1 })
+        .map(|(n, offset)| PointField {
+            name: n.to_string(),
+            offset,
+            datatype: layout.datatype,
+            count: 1,
+        })
         .collect();
     let width = (points.len() / layout.height as usize) as u32;
     let row_step = width * layout.point_step + layout.row_padding;
@@ -262,10 +295,16 @@ pub fn encode_xyz_with(
         point_step: layout.point_step,
         row_step,
         data: Vec::new(),
-        is_dense: points.iter().all(|p| p.coords.iter().all(|v| v.is_finite())),
+        is_dense: points
+            .iter()
+            .all(|p| p.coords.iter().all(|v| v.is_finite())),
     };
     // Check the layout with the decoder's own rules (overlap, extent) before writing.
-    let probe = PointCloud2 { width: 0, height: 0, ..cloud.clone() };
+    let probe = PointCloud2 {
+        width: 0,
+        height: 0,
+        ..cloud.clone()
+    };
     validate(&probe).map_err(|e| LayoutError(e.to_string()))?;
     let mut data = vec![0u8; row_step as usize * layout.height as usize];
     for (i, p) in points.iter().enumerate() {
@@ -290,7 +329,9 @@ mod tests {
     use super::*;
 
     fn pts() -> Vec<Point3<f32>> {
-        (0..6).map(|i| Point3::new(i as f32 * 0.5, -(i as f32), 1.0 + i as f32 * 0.25)).collect()
+        (0..6)
+            .map(|i| Point3::new(i as f32 * 0.5, -(i as f32), 1.0 + i as f32 * 0.25))
+            .collect()
     }
 
     #[test]
@@ -298,7 +339,11 @@ mod tests {
         let p = pts();
         for datatype in [PointField::FLOAT32, PointField::FLOAT64] {
             for is_bigendian in [false, true] {
-                let w = if datatype == PointField::FLOAT32 { 4 } else { 8 };
+                let w = if datatype == PointField::FLOAT32 {
+                    4
+                } else {
+                    8
+                };
                 // z first, then x, padding between and after, padded rows.
                 let layout = EncodeLayout {
                     datatype,
@@ -331,10 +376,21 @@ mod tests {
         let mut c = encode_xyz_with(
             Header::default(),
             &pts(),
-            &EncodeLayout { point_step: 16, ..Default::default() },
+            &EncodeLayout {
+                point_step: 16,
+                ..Default::default()
+            },
         )
         .unwrap();
-        c.fields.insert(0, PointField { name: "rgb".into(), offset: 12, datatype: PointField::UINT32, count: 1 });
+        c.fields.insert(
+            0,
+            PointField {
+                name: "rgb".into(),
+                offset: 12,
+                datatype: PointField::UINT32,
+                count: 1,
+            },
+        );
         assert_eq!(decode_xyz(&c).unwrap(), pts());
     }
 
@@ -385,10 +441,20 @@ mod tests {
         let e = encode_xyz_with(
             Header::default(),
             &pts(),
-            &EncodeLayout { offsets: [0, 2, 8], ..Default::default() },
+            &EncodeLayout {
+                offsets: [0, 2, 8],
+                ..Default::default()
+            },
         );
         assert!(e.is_err());
-        let e = encode_xyz_with(Header::default(), &pts(), &EncodeLayout { height: 4, ..Default::default() });
+        let e = encode_xyz_with(
+            Header::default(),
+            &pts(),
+            &EncodeLayout {
+                height: 4,
+                ..Default::default()
+            },
+        );
         assert!(e.is_err());
     }
 }

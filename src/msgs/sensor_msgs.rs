@@ -125,7 +125,9 @@ impl CameraInfo {
             d: vec![0.0; 5],
             k: [c.fx, 0.0, c.cx, 0.0, c.fy, c.cy, 0.0, 0.0, 1.0],
             r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            p: [c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+            p: [
+                c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
             binning_x: 0,
             binning_y: 0,
             roi: RegionOfInterest::default(),
@@ -137,12 +139,23 @@ impl CameraInfo {
     pub fn camera(&self) -> Result<crate::geometry::Camera, String> {
         let (fx, fy, cx, cy) = (self.k[0], self.k[4], self.k[2], self.k[5]);
         if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
-            return Err(format!("camera_info has unusable focal lengths fx={fx} fy={fy}"));
+            return Err(format!(
+                "camera_info has unusable focal lengths fx={fx} fy={fy}"
+            ));
         }
         if !(cx.is_finite() && cy.is_finite()) {
-            return Err(format!("camera_info has a non-finite principal point ({cx}, {cy})"));
+            return Err(format!(
+                "camera_info has a non-finite principal point ({cx}, {cy})"
+            ));
         }
-        Ok(crate::geometry::Camera { fx, fy, cx, cy, width: self.width, height: self.height })
+        Ok(crate::geometry::Camera {
+            fx,
+            fy,
+            cx,
+            cy,
+            width: self.width,
+            height: self.height,
+        })
     }
 }
 

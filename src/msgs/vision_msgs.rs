@@ -1,6 +1,8 @@
 //! `vision_msgs` (4.x, as shipped with Jazzy): 3D detections.
 
-use super::geometry_msgs::{Pose, PoseWithCovariance, Vector3, POSE, POSE_WITH_COVARIANCE, VECTOR3};
+use super::geometry_msgs::{
+    Pose, PoseWithCovariance, Vector3, POSE, POSE_WITH_COVARIANCE, VECTOR3,
+};
 use super::std_msgs::{Header, HEADER};
 use super::{ros_message, Definition};
 use serde::{Deserialize, Serialize};

@@ -8,7 +8,9 @@ use std::process::Command;
 /// it exits 0. The checkers need pip packages `mcap`, `mcap-ros2-support`, `rosbags`
 /// and `pyyaml`; a missing one fails (CI installs them), it is never skipped.
 pub fn run_python(script: &str, args: &[&Path]) -> String {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python").join(script);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/python")
+        .join(script);
     let out = Command::new("python3")
         .arg(&path)
         .args(args)
