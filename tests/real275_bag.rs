@@ -6,11 +6,11 @@ use std::path::Path;
 use std::process::Command;
 
 use georef::bag::BagReader;
+use georef::frame::{TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
 use georef::msgs::georef_msgs::ObjectCloudArray;
 use georef::msgs::pointcloud::decode_xyz;
 use georef::msgs::sensor_msgs::CameraInfo;
 use georef::msgs::vision_msgs::Detection3DArray;
-use georef::frame::{TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
 use georef::real275::bag::write_bag;
 use georef::real275::dataset::Options;
 
@@ -18,7 +18,10 @@ const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/r
 
 fn options() -> Options {
     let root = Path::new(FIXTURE);
-    Options::new(root.join("REAL"), root.join("test_init_poses/init_pose_spd_nocs_real.json"))
+    Options::new(
+        root.join("REAL"),
+        root.join("test_init_poses/init_pose_spd_nocs_real.json"),
+    )
 }
 
 #[test]
@@ -73,7 +76,11 @@ fn bag_decodes_in_python_and_matches_the_fixture() {
         .expect("python3 with mcap and mcap-ros2-support is needed");
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&r.stderr));
-    assert_eq!(stdout.lines().filter(|l| l.ends_with("points ok")).count(), 3, "{stdout}");
+    assert_eq!(
+        stdout.lines().filter(|l| l.ends_with("points ok")).count(),
+        3,
+        "{stdout}"
+    );
 }
 
 #[test]
@@ -88,20 +95,40 @@ fn command_line_converts_and_prints_the_summary() {
         .arg(root.join("test_init_poses/init_pose_spd_nocs_real.json"))
         .arg("--out")
         .arg(&out)
-        .args(["--scenes", "scene_1", "--limit", "1", "--intrinsics", "591.0125,590.16775,322.525,244.11084"])
+        .args([
+            "--scenes",
+            "scene_1",
+            "--limit",
+            "1",
+            "--intrinsics",
+            "591.0125,590.16775,322.525,244.11084",
+        ])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&r.stdout);
     assert!(r.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&r.stderr));
-    assert!(stdout.contains("frames: 1 converted of 1 listed, 0 skipped"), "{stdout}");
+    assert!(
+        stdout.contains("frames: 1 converted of 1 listed, 0 skipped"),
+        "{stdout}"
+    );
     assert!(stdout.contains("detections: 5 (1 false positives"), "{stdout}");
-    assert!(stdout.contains(&format!("points: {}", 10901 + 5438 + 7742 + 15770 + 147)), "{stdout}");
+    assert!(
+        stdout.contains(&format!("points: {}", 10901 + 5438 + 7742 + 15770 + 147)),
+        "{stdout}"
+    );
     assert_eq!(BagReader::open(&out).unwrap().count(), 4);
 
     // A bad argument and a missing root are errors, not panics, and leave no bag.
     let bad = dir.path().join("bad.mcap");
     let r = Command::new(env!("CARGO_BIN_EXE_georef"))
-        .args(["convert-real275", "--root", "/nonexistent", "--init", "/nonexistent.json", "--out"])
+        .args([
+            "convert-real275",
+            "--root",
+            "/nonexistent",
+            "--init",
+            "/nonexistent.json",
+            "--out",
+        ])
         .arg(&bad)
         .output()
         .unwrap();
@@ -109,7 +136,17 @@ fn command_line_converts_and_prints_the_summary() {
     assert!(String::from_utf8_lossy(&r.stderr).contains("test_list.txt"));
     assert!(!bad.exists());
     let r = Command::new(env!("CARGO_BIN_EXE_georef"))
-        .args(["convert-real275", "--root", "x", "--init", "y", "--out", "z", "--intrinsics", "1,2,3"])
+        .args([
+            "convert-real275",
+            "--root",
+            "x",
+            "--init",
+            "y",
+            "--out",
+            "z",
+            "--intrinsics",
+            "1,2,3",
+        ])
         .output()
         .unwrap();
     assert!(!r.status.success());

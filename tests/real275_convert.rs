@@ -10,7 +10,10 @@ use serde_json::Value;
 const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/real275_mini");
 
 fn options(root: &Path) -> Options {
-    Options::new(root.join("REAL"), root.join("test_init_poses/init_pose_spd_nocs_real.json"))
+    Options::new(
+        root.join("REAL"),
+        root.join("test_init_poses/init_pose_spd_nocs_real.json"),
+    )
 }
 
 fn run(opts: &Options) -> (Vec<Frame>, Summary) {
@@ -62,10 +65,19 @@ fn fixture_frames_match_expected_json() {
     for f in &frames {
         let key = f.key.to_string();
         let e = &ef[&key];
-        let intr: Vec<f64> = exp["intrinsics"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        let intr: Vec<f64> = exp["intrinsics"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
         assert_eq!([f.camera.fx, f.camera.fy, f.camera.cx, f.camera.cy].to_vec(), intr);
         assert_eq!((f.camera.width, f.camera.height), (640, 480));
-        assert_eq!(f.ground_truth.len() as u64, e["num_ground_truth"].as_u64().unwrap(), "{key}");
+        assert_eq!(
+            f.ground_truth.len() as u64,
+            e["num_ground_truth"].as_u64().unwrap(),
+            "{key}"
+        );
         let ed = e["detections"].as_array().unwrap();
         assert_eq!(f.detections.len(), ed.len(), "{key}");
         for (k, (d, x)) in f.detections.iter().zip(ed).enumerate() {
@@ -95,7 +107,10 @@ fn fixture_frames_match_expected_json() {
                 let u = p[0] as f64 * f.camera.fx / p[2] as f64 + f.camera.cx;
                 let v = p[1] as f64 * f.camera.fy / p[2] as f64 + f.camera.cy;
                 assert!((-0.5..640.0).contains(&u) && (-0.5..480.0).contains(&v));
-                assert!((u - u.round()).abs() < 1e-3 && (v - v.round()).abs() < 1e-3, "pixel centres");
+                assert!(
+                    (u - u.round()).abs() < 1e-3 && (v - v.round()).abs() < 1e-3,
+                    "pixel centres"
+                );
             }
         }
     }
@@ -103,7 +118,11 @@ fn fixture_frames_match_expected_json() {
     assert_eq!(summary.detections, 15);
     assert_eq!(summary.false_positives, 3);
     assert_eq!(summary.ground_truth, 12);
-    let total: u64 = ef.values().flat_map(|e| e["detections"].as_array().unwrap()).map(|d| d["num_points"].as_u64().unwrap()).sum();
+    let total: u64 = ef
+        .values()
+        .flat_map(|e| e["detections"].as_array().unwrap())
+        .map(|d| d["num_points"].as_u64().unwrap())
+        .sum();
     assert_eq!(summary.points, total);
 }
 
@@ -112,7 +131,10 @@ fn scene_filter_limit_and_intrinsics_override() {
     let mut o = options(Path::new(FIXTURE));
     o.scenes = vec![2];
     let (frames, s) = run(&o);
-    assert_eq!(frames.iter().map(|f| f.key.to_string()).collect::<Vec<_>>(), vec!["scene_2/0000"]);
+    assert_eq!(
+        frames.iter().map(|f| f.key.to_string()).collect::<Vec<_>>(),
+        vec!["scene_2/0000"]
+    );
     assert_eq!(s.frames_listed, 1);
     let mut o = options(Path::new(FIXTURE));
     o.limit = Some(2);
@@ -162,13 +184,25 @@ fn damaged_frames_are_skipped_with_reasons_and_the_rest_converted() {
     std::fs::write(scenes.join("scene_1/0001_mask.png"), &png[..png.len() / 3]).unwrap();
     // 3. scene_2/0000 stays intact. 4-5: two more frames made from copies of it.
     for f in ["depth.png", "mask.png", "meta.txt", "label.pkl", "color.png"] {
-        std::fs::copy(scenes.join(format!("scene_2/0000_{f}")), scenes.join(format!("scene_2/0001_{f}"))).unwrap();
-        std::fs::copy(scenes.join(format!("scene_2/0000_{f}")), scenes.join(format!("scene_2/0002_{f}"))).unwrap();
+        std::fs::copy(
+            scenes.join(format!("scene_2/0000_{f}")),
+            scenes.join(format!("scene_2/0001_{f}")),
+        )
+        .unwrap();
+        std::fs::copy(
+            scenes.join(format!("scene_2/0000_{f}")),
+            scenes.join(format!("scene_2/0002_{f}")),
+        )
+        .unwrap();
     }
     list.push_str("real_test/scene_2/0001\nreal_test/scene_2/0002\n");
     std::fs::write(root.join("REAL/test_list.txt"), list).unwrap();
     // scene_2/0001: a label pickle with a global outside the subset.
-    let bad_pickle = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/real275/label_unknown_global.pkl")).unwrap();
+    let bad_pickle = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/real275/label_unknown_global.pkl"
+    ))
+    .unwrap();
     std::fs::write(scenes.join("scene_2/0001_label.pkl"), bad_pickle).unwrap();
     // scene_2/0002: an RLE whose size disagrees with the image.
     let init_path = root.join("test_init_poses/init_pose_spd_nocs_real.json");
@@ -178,23 +212,46 @@ fn damaged_frames_are_skipped_with_reasons_and_the_rest_converted() {
     init["scene_2/0002"] = s2;
     init["scene_2/0001"] = init["scene_2/0000"].clone();
     // scene_2/0000 stays convertible, with one initial "rotation" that is a scaling.
-    init["scene_2/0000"][0]["pose_est"] = serde_json::json!([[2.0, 0.0, 0.0, 0.1], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]]);
+    init["scene_2/0000"][0]["pose_est"] =
+        serde_json::json!([[2.0, 0.0, 0.0, 0.1], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]]);
     std::fs::write(&init_path, serde_json::to_string(&init).unwrap()).unwrap();
 
     let (frames, summary) = run(&options(&root));
-    assert_eq!(frames.iter().map(|f| f.key.to_string()).collect::<Vec<_>>(), vec!["scene_2/0000"]);
+    assert_eq!(
+        frames.iter().map(|f| f.key.to_string()).collect::<Vec<_>>(),
+        vec!["scene_2/0000"]
+    );
     assert_eq!(summary.frames_listed, 5);
     assert_eq!(summary.frames_converted, 1);
-    let reasons: Vec<(&str, &str)> = summary.skipped.iter().map(|s| (s.frame.as_str(), s.reason.as_str())).collect();
+    let reasons: Vec<(&str, &str)> = summary
+        .skipped
+        .iter()
+        .map(|s| (s.frame.as_str(), s.reason.as_str()))
+        .collect();
     assert_eq!(reasons.len(), 4, "{summary}");
     assert_eq!(reasons[0].0, "scene_1/0000");
-    assert!(reasons[0].1.contains("0000_depth.png") && reasons[0].1.contains("No such file"), "{}", reasons[0].1);
+    assert!(
+        reasons[0].1.contains("0000_depth.png") && reasons[0].1.contains("No such file"),
+        "{}",
+        reasons[0].1
+    );
     assert_eq!(reasons[1].0, "scene_1/0001");
     assert!(reasons[1].1.contains("0001_mask.png"), "{}", reasons[1].1);
     assert_eq!(reasons[2].0, "scene_2/0001");
-    assert!(reasons[2].1.contains("0001_label.pkl") && reasons[2].1.contains("unsupported pickle global datetime.date"), "{}", reasons[2].1);
+    assert!(
+        reasons[2].1.contains("0001_label.pkl") && reasons[2].1.contains("unsupported pickle global datetime.date"),
+        "{}",
+        reasons[2].1
+    );
     assert_eq!(reasons[3].0, "scene_2/0002");
-    assert!(reasons[3].1.contains("initial detection 1") && reasons[3].1.contains("RLE size 480x600 does not match the image's 480x640"), "{}", reasons[3].1);
+    assert!(
+        reasons[3].1.contains("initial detection 1")
+            && reasons[3]
+                .1
+                .contains("RLE size 480x600 does not match the image's 480x640"),
+        "{}",
+        reasons[3].1
+    );
     let text = summary.to_string();
     assert!(text.contains("frames: 1 converted of 5 listed, 4 skipped"), "{text}");
     assert!(text.contains("skipped scene_2/0002: "), "{text}");
@@ -213,7 +270,11 @@ fn unusable_inputs_as_a_whole_are_errors() {
     let err = convert(&options(&root), |_| Ok::<(), std::convert::Infallible>(()), |_, _| {}).unwrap_err();
     assert!(err.to_string().contains("line 2"), "{err}");
     std::fs::write(root.join("REAL/test_list.txt"), "real_test/scene_1/0000\n").unwrap();
-    std::fs::write(root.join("test_init_poses/init_pose_spd_nocs_real.json"), "{\"scene_1/0000\": [").unwrap();
+    std::fs::write(
+        root.join("test_init_poses/init_pose_spd_nocs_real.json"),
+        "{\"scene_1/0000\": [",
+    )
+    .unwrap();
     let err = convert(&options(&root), |_| Ok::<(), std::convert::Infallible>(()), |_, _| {}).unwrap_err();
     assert!(err.to_string().contains("init_pose_spd_nocs_real.json"), "{err}");
 }

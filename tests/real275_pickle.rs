@@ -7,7 +7,10 @@ use georef::real275::pickle::{self, ArrayData, PickleError, Value};
 use serde_json::Value as Json;
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/real275");
-const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/real275_mini/REAL/real_test");
+const FIXTURE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/fixtures/real275_mini/REAL/real_test"
+);
 
 fn close(a: f64, b: f64) -> bool {
     a == b || (a - b).abs() <= 1e-12 * a.abs().max(b.abs())
@@ -23,11 +26,19 @@ fn check(v: &Value, j: &Json, path: &str) {
         (Value::Float(a), Json::Number(n)) if close(*a, n.as_f64().unwrap()) => {}
         (Value::Str(a), Json::String(b)) if a == b => {}
         (_, Json::Object(o)) => {
-            let tag = ["bytes", "list", "tuple", "dict", "ndarray"].into_iter().find(|t| o.contains_key(*t)).unwrap();
+            let tag = ["bytes", "list", "tuple", "dict", "ndarray"]
+                .into_iter()
+                .find(|t| o.contains_key(*t))
+                .unwrap();
             let body = &o[tag];
             match (tag, v) {
                 ("bytes", Value::Bytes(b)) => {
-                    let want: Vec<u8> = body.as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as u8).collect();
+                    let want: Vec<u8> = body
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.as_u64().unwrap() as u8)
+                        .collect();
                     assert_eq!(b, &want, "{path}");
                 }
                 ("list", Value::List(items)) | ("tuple", Value::Tuple(items)) => {
@@ -46,7 +57,12 @@ fn check(v: &Value, j: &Json, path: &str) {
                     }
                 }
                 ("ndarray", Value::Array(a)) => {
-                    let shape: Vec<usize> = o["shape"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap() as usize).collect();
+                    let shape: Vec<usize> = o["shape"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.as_u64().unwrap() as usize)
+                        .collect();
                     assert_eq!(a.shape, shape, "{path}");
                     let want = o["data"].as_array().unwrap();
                     match (&a.data, body.as_str().unwrap()) {
@@ -80,7 +96,8 @@ fn check(v: &Value, j: &Json, path: &str) {
 
 #[test]
 fn every_protocol_and_numpy_spelling_decodes_to_the_same_values() {
-    let expected: Json = serde_json::from_str(&std::fs::read_to_string(format!("{DATA}/expected.json")).unwrap()).unwrap();
+    let expected: Json =
+        serde_json::from_str(&std::fs::read_to_string(format!("{DATA}/expected.json")).unwrap()).unwrap();
     let files = expected["files"].as_array().unwrap();
     assert_eq!(files.len(), 6, "protocols 2, 3, 4 x numpy 1, 2");
     for f in files {

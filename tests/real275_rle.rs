@@ -26,12 +26,24 @@ fn entries() -> Vec<Entry> {
 /// pycocotools' bbox: [x, y, w, h] of the set pixels, zeros when empty.
 fn bbox(m: &Mask) -> [f64; 4] {
     let w = m.width as usize;
-    let set: Vec<(usize, usize)> = m.pixels.iter().enumerate().filter(|(_, &p)| p).map(|(i, _)| (i % w, i / w)).collect();
+    let set: Vec<(usize, usize)> = m
+        .pixels
+        .iter()
+        .enumerate()
+        .filter(|(_, &p)| p)
+        .map(|(i, _)| (i % w, i / w))
+        .collect();
     if set.is_empty() {
         return [0.0; 4];
     }
-    let (x0, x1) = (set.iter().map(|p| p.0).min().unwrap(), set.iter().map(|p| p.0).max().unwrap());
-    let (y0, y1) = (set.iter().map(|p| p.1).min().unwrap(), set.iter().map(|p| p.1).max().unwrap());
+    let (x0, x1) = (
+        set.iter().map(|p| p.0).min().unwrap(),
+        set.iter().map(|p| p.0).max().unwrap(),
+    );
+    let (y0, y1) = (
+        set.iter().map(|p| p.1).min().unwrap(),
+        set.iter().map(|p| p.1).max().unwrap(),
+    );
     [x0 as f64, y0 as f64, (x1 - x0 + 1) as f64, (y1 - y0 + 1) as f64]
 }
 
@@ -41,13 +53,19 @@ fn compressed_and_uncompressed_masks_agree_with_pycocotools() {
     assert_eq!(entries.len(), 15 + 4);
     for e in &entries {
         assert_eq!(decode_counts(&e.counts).unwrap(), e.runs, "{}", e.name);
-        let compressed = CocoRle { size: e.size, counts: Counts::Compressed(e.counts.clone()) };
+        let compressed = CocoRle {
+            size: e.size,
+            counts: Counts::Compressed(e.counts.clone()),
+        };
         let m = compressed.decode().unwrap();
         assert_eq!((m.height, m.width), (e.size[0], e.size[1]));
         assert_eq!(m.area(), e.area, "{}", e.name);
         assert_eq!(m.area(), e.set_pixels_row_major, "{}", e.name);
         assert_eq!(bbox(&m), e.bbox, "{}", e.name);
-        let plain = CocoRle { size: e.size, counts: Counts::Runs(e.runs.clone()) };
+        let plain = CocoRle {
+            size: e.size,
+            counts: Counts::Runs(e.runs.clone()),
+        };
         assert_eq!(plain.decode().unwrap(), m, "{}", e.name);
     }
 }
@@ -95,11 +113,25 @@ fn fixture_masks_match_the_instance_masks() {
 #[test]
 fn a_size_that_disagrees_with_the_image_is_an_error() {
     let e = &entries()[0];
-    let rle = CocoRle { size: e.size, counts: Counts::Compressed(e.counts.clone()) };
+    let rle = CocoRle {
+        size: e.size,
+        counts: Counts::Compressed(e.counts.clone()),
+    };
     let err = rle.decode_for(640, 360).unwrap_err();
-    assert_eq!(err, RleError::SizeMismatch { rle_h: 480, rle_w: 640, img_h: 360, img_w: 640 });
+    assert_eq!(
+        err,
+        RleError::SizeMismatch {
+            rle_h: 480,
+            rle_w: 640,
+            img_h: 360,
+            img_w: 640
+        }
+    );
     assert_eq!(err.to_string(), "RLE size 480x640 does not match the image's 360x640");
     // Runs that do not add up to the declared size.
-    let wrong = CocoRle { size: [480, 600], counts: Counts::Compressed(e.counts.clone()) };
+    let wrong = CocoRle {
+        size: [480, 600],
+        counts: Counts::Compressed(e.counts.clone()),
+    };
     assert!(matches!(wrong.decode(), Err(RleError::LengthMismatch { .. })));
 }

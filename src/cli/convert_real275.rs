@@ -54,7 +54,10 @@ fn parse_intrinsics(s: &str) -> Result<Intrinsics, String> {
 
 fn parse_scene(s: &str) -> Result<u32, String> {
     let t = s.trim();
-    t.strip_prefix("scene_").unwrap_or(t).parse().map_err(|_| format!("{s:?} is not a scene number or scene_N"))
+    t.strip_prefix("scene_")
+        .unwrap_or(t)
+        .parse()
+        .map_err(|_| format!("{s:?} is not a scene number or scene_N"))
 }
 
 /// Runs the subcommand.

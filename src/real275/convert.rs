@@ -42,7 +42,10 @@ impl FrameKey {
         if frame.is_empty() || !frame.bytes().all(|b| b.is_ascii_digit()) {
             return None;
         }
-        Some(FrameKey { scene: scene.parse().ok()?, frame: frame.parse().ok()? })
+        Some(FrameKey {
+            scene: scene.parse().ok()?,
+            frame: frame.parse().ok()?,
+        })
     }
 
     /// The header stamp of the frame's messages, as (sec, nanosec): scene N starts at
@@ -218,7 +221,10 @@ pub struct Frame {
 }
 
 fn category_of(class_id: i64) -> Option<Category> {
-    usize::try_from(class_id).ok()?.checked_sub(1).and_then(Category::from_index)
+    usize::try_from(class_id)
+        .ok()?
+        .checked_sub(1)
+        .and_then(Category::from_index)
 }
 
 /// The files of one frame: `<root>/<list line>_{depth.png,mask.png,meta.txt,label.pkl}`.
@@ -270,12 +276,22 @@ pub fn load_frame(
             depth_h: depth.height,
         });
     }
-    let meta_text =
-        std::fs::read_to_string(&paths.meta).map_err(|source| FrameError::Io { path: paths.meta.clone(), source })?;
-    let meta = meta::parse_meta(&meta_text).map_err(|source| FrameError::Meta { path: paths.meta.clone(), source })?;
-    let label_bytes = std::fs::read(&paths.label).map_err(|source| FrameError::Io { path: paths.label.clone(), source })?;
-    let labels =
-        label::parse_label(&label_bytes).map_err(|source| FrameError::Label { path: paths.label.clone(), source })?;
+    let meta_text = std::fs::read_to_string(&paths.meta).map_err(|source| FrameError::Io {
+        path: paths.meta.clone(),
+        source,
+    })?;
+    let meta = meta::parse_meta(&meta_text).map_err(|source| FrameError::Meta {
+        path: paths.meta.clone(),
+        source,
+    })?;
+    let label_bytes = std::fs::read(&paths.label).map_err(|source| FrameError::Io {
+        path: paths.label.clone(),
+        source,
+    })?;
+    let labels = label::parse_label(&label_bytes).map_err(|source| FrameError::Label {
+        path: paths.label.clone(),
+        source,
+    })?;
 
     let present: Vec<bool> = {
         let mut p = vec![false; 256];
@@ -284,7 +300,10 @@ pub fn load_frame(
         }
         p
     };
-    let meta_absent = meta.iter().filter(|m| m.instance_id > 254 || !present[m.instance_id as usize]).count();
+    let meta_absent = meta
+        .iter()
+        .filter(|m| m.instance_id > 254 || !present[m.instance_id as usize])
+        .count();
     for l in &labels {
         if let Some(m) = meta.iter().find(|m| i64::from(m.instance_id) == l.instance_id) {
             if i64::from(m.class_id) != l.class_id {
@@ -321,7 +340,9 @@ pub fn load_frame(
             id: key.detection_id(k),
             class_id: d.obj_id,
             pose: PoseEstimate {
-                rotation: Matrix3::new(p[0][0], p[0][1], p[0][2], p[1][0], p[1][1], p[1][2], p[2][0], p[2][1], p[2][2]),
+                rotation: Matrix3::new(
+                    p[0][0], p[0][1], p[0][2], p[1][0], p[1][1], p[1][2], p[2][0], p[2][1], p[2][2],
+                ),
                 translation: Vector3::new(p[0][3], p[1][3], p[2][3]),
                 size: Vector3::from(d.scale_est),
             },
@@ -331,7 +352,14 @@ pub fn load_frame(
             overlap: paired.map_or(0.0, |p| p.1),
         });
     }
-    Ok(Frame { key, stamp, camera, detections, ground_truth, meta_absent })
+    Ok(Frame {
+        key,
+        stamp,
+        camera,
+        detections,
+        ground_truth,
+        meta_absent,
+    })
 }
 
 fn ground_truth_of(l: LabelInstance) -> GroundTruth {
@@ -339,7 +367,11 @@ fn ground_truth_of(l: LabelInstance) -> GroundTruth {
         instance_id: l.instance_id,
         class_id: l.class_id,
         model: l.model,
-        pose: PoseEstimate { rotation: l.rotation, translation: l.translation, size: l.size },
+        pose: PoseEstimate {
+            rotation: l.rotation,
+            translation: l.translation,
+            size: l.size,
+        },
         handle_visible: l.handle_visible,
     }
 }
@@ -377,7 +409,11 @@ fn pair(
         .filter_map(|(i, g)| {
             let id = usize::try_from(g.instance_id).ok().filter(|&id| id < 255)?;
             let union = seg_area + areas[id] - inter[id];
-            let iou = if union == 0 { 0.0 } else { inter[id] as f64 / union as f64 };
+            let iou = if union == 0 {
+                0.0
+            } else {
+                inter[id] as f64 / union as f64
+            };
             (iou >= PAIRING_IOU).then_some((i, iou))
         })
         .max_by(|a, b| a.1.total_cmp(&b.1))
@@ -394,7 +430,11 @@ fn back_project(seg: &[bool], depth: &DepthImage, cam: &Camera) -> Vec<Point3<f3
         .map(|(i, (_, &d))| {
             let (u, v) = ((i % w) as f64, (i / w) as f64);
             let z = f64::from(d) / 1000.0;
-            Point3::new(((u - cam.cx) * z / cam.fx) as f32, ((v - cam.cy) * z / cam.fy) as f32, z as f32)
+            Point3::new(
+                ((u - cam.cx) * z / cam.fx) as f32,
+                ((v - cam.cy) * z / cam.fy) as f32,
+                z as f32,
+            )
         })
         .collect()
 }
@@ -414,13 +454,31 @@ mod tests {
         assert!(FrameKey::parse("real_test/scene_x/0000").is_none());
         assert!(FrameKey::parse("0000").is_none());
         assert!(FrameKey::parse("scene_1/00a0").is_none());
-        assert_eq!(FrameKey { scene: 1, frame: MAX_FRAME + 1 }.stamp(), None);
+        assert_eq!(
+            FrameKey {
+                scene: 1,
+                frame: MAX_FRAME + 1
+            }
+            .stamp(),
+            None
+        );
     }
 
     #[test]
     fn back_projection_uses_pixel_indices() {
-        let depth = DepthImage { width: 3, height: 2, mm: vec![0, 1000, 0, 0, 0, 2000] };
-        let cam = Camera { fx: 2.0, fy: 4.0, cx: 1.0, cy: 0.5, width: 3, height: 2 };
+        let depth = DepthImage {
+            width: 3,
+            height: 2,
+            mm: vec![0, 1000, 0, 0, 0, 2000],
+        };
+        let cam = Camera {
+            fx: 2.0,
+            fy: 4.0,
+            cx: 1.0,
+            cy: 0.5,
+            width: 3,
+            height: 2,
+        };
         let seg = vec![true, true, false, false, true, true];
         let p = back_project(&seg, &depth, &cam);
         assert_eq!(p, vec![Point3::new(0.0, -0.125, 1.0), Point3::new(1.0, 0.25, 2.0)]);

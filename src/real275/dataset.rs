@@ -114,9 +114,17 @@ impl std::fmt::Display for Summary {
             "detections: {} ({} false positives, {} with an empty cloud); ground truth: {}",
             self.detections, self.false_positives, self.empty_clouds, self.ground_truth
         )?;
-        write!(f, "points: {}; meta instances absent from the mask: {}", self.points, self.meta_absent)?;
+        write!(
+            f,
+            "points: {}; meta instances absent from the mask: {}",
+            self.points, self.meta_absent
+        )?;
         if self.bad_rotations > 0 {
-            write!(f, "\ninitial rotations that are not rotations (written as the nearest one): {}", self.bad_rotations)?;
+            write!(
+                f,
+                "\ninitial rotations that are not rotations (written as the nearest one): {}",
+                self.bad_rotations
+            )?;
         }
         for s in &self.skipped {
             write!(f, "\nskipped {}: {}", s.frame, s.reason)?;
@@ -128,7 +136,10 @@ impl std::fmt::Display for Summary {
 /// The selected frames: (key, list line) in list order.
 pub fn frame_list(opts: &Options) -> Result<Vec<(FrameKey, String)>, DatasetError> {
     let path = opts.list.clone().unwrap_or_else(|| opts.root.join("test_list.txt"));
-    let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::List { path: path.clone(), source })?;
+    let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::List {
+        path: path.clone(),
+        source,
+    })?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -161,7 +172,10 @@ pub fn convert<E>(
 ) -> Result<Summary, ConvertError<E>> {
     let frames = frame_list(opts)?;
     let mut init = InitPoses::read(&opts.init).map_err(DatasetError::from)?;
-    let mut summary = Summary { frames_listed: frames.len(), ..Summary::default() };
+    let mut summary = Summary {
+        frames_listed: frames.len(),
+        ..Summary::default()
+    };
     for (done, (key, rel)) in frames.iter().enumerate() {
         match load(opts, &mut init, *key, rel) {
             Ok(frame) => {
@@ -171,7 +185,10 @@ pub fn convert<E>(
                 summary.empty_clouds += frame.detections.iter().filter(|d| d.points.is_empty()).count();
                 summary.false_positives += frame.detections.iter().filter(|d| d.ground_truth.is_none()).count();
                 for d in frame.detections.iter().filter(|d| !d.has_rotation()) {
-                    tracing::warn!("{}: the initial rotation is not a rotation; the bag holds the nearest one", d.id);
+                    tracing::warn!(
+                        "{}: the initial rotation is not a rotation; the bag holds the nearest one",
+                        d.id
+                    );
                     summary.bad_rotations += 1;
                 }
                 summary.ground_truth += frame.ground_truth.len();
@@ -180,7 +197,10 @@ pub fn convert<E>(
             }
             Err(e) => {
                 tracing::warn!("skipping {key}: {e}");
-                summary.skipped.push(Skipped { frame: key.to_string(), reason: e.to_string() });
+                summary.skipped.push(Skipped {
+                    frame: key.to_string(),
+                    reason: e.to_string(),
+                });
             }
         }
         progress(done + 1, frames.len());
@@ -203,4 +223,3 @@ pub enum ConvertError<E> {
     #[error("writing the bag: {0}")]
     Sink(E),
 }
-

@@ -53,7 +53,10 @@ pub struct InstanceMask {
 }
 
 fn open(path: &Path) -> Result<DynamicImage, ImageError> {
-    let decode = |source| ImageError::Decode { path: path.display().to_string(), source };
+    let decode = |source| ImageError::Decode {
+        path: path.display().to_string(),
+        source,
+    };
     image::ImageReader::open(path)
         .map_err(|e| decode(image::ImageError::IoError(e)))?
         .with_guessed_format()
@@ -76,7 +79,11 @@ pub fn read_depth(path: &Path) -> Result<DepthImage, ImageError> {
         DynamicImage::ImageRgb8(rgb) => rgb.pixels().map(|p| encoded_depth(p.0[0], p.0[1])).collect(),
         DynamicImage::ImageRgba8(rgba) => rgba.pixels().map(|p| encoded_depth(p.0[0], p.0[1])).collect(),
         other => {
-            return Err(ImageError::Format { path: path.display().to_string(), what: "depth", format: other.color() })
+            return Err(ImageError::Format {
+                path: path.display().to_string(),
+                what: "depth",
+                format: other.color(),
+            })
         }
     };
     Ok(DepthImage { width, height, mm })
@@ -85,7 +92,11 @@ pub fn read_depth(path: &Path) -> Result<DepthImage, ImageError> {
 /// One pixel of the 3-channel encoding: red is the low byte, green the high one.
 fn encoded_depth(red: u8, green: u8) -> u16 {
     let d = u16::from(green) * 256 + u16::from(red);
-    if d == ENCODED_NONE { 0 } else { d }
+    if d == ENCODED_NONE {
+        0
+    } else {
+        d
+    }
 }
 
 /// Reads `XXXX_mask.png`: 8-bit instance ids (a 3-channel file uses its red channel,
@@ -98,7 +109,11 @@ pub fn read_mask(path: &Path) -> Result<InstanceMask, ImageError> {
         DynamicImage::ImageRgb8(rgb) => rgb.pixels().map(|p| p.0[0]).collect(),
         DynamicImage::ImageRgba8(rgba) => rgba.pixels().map(|p| p.0[0]).collect(),
         other => {
-            return Err(ImageError::Format { path: path.display().to_string(), what: "mask", format: other.color() })
+            return Err(ImageError::Format {
+                path: path.display().to_string(),
+                what: "mask",
+                format: other.color(),
+            })
         }
     };
     Ok(InstanceMask { width, height, ids })
@@ -130,9 +145,15 @@ mod tests {
         assert_eq!(d.mm, vec![1234, 0, 0, 0, 256, 0]);
 
         let grey = dir.path().join("g.png");
-        image::GrayImage::from_raw(2, 1, vec![255, 3]).unwrap().save(&grey).unwrap();
+        image::GrayImage::from_raw(2, 1, vec![255, 3])
+            .unwrap()
+            .save(&grey)
+            .unwrap();
         assert_eq!(read_mask(&grey).unwrap().ids, vec![255, 3]);
-        assert!(matches!(read_depth(&grey), Err(ImageError::Format { what: "depth", .. })));
+        assert!(matches!(
+            read_depth(&grey),
+            Err(ImageError::Format { what: "depth", .. })
+        ));
     }
 
     #[test]

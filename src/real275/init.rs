@@ -58,7 +58,10 @@ impl InitPoses {
     /// Reads the whole file (tens of MB for the full test split).
     pub fn read(path: &std::path::Path) -> Result<InitPoses, InitError> {
         let p = path.display().to_string();
-        let text = std::fs::read(path).map_err(|source| InitError::Io { path: p.clone(), source })?;
+        let text = std::fs::read(path).map_err(|source| InitError::Io {
+            path: p.clone(),
+            source,
+        })?;
         let frames = serde_json::from_slice(&text).map_err(|source| InitError::Json { path: p, source })?;
         Ok(InitPoses { frames })
     }
@@ -68,7 +71,10 @@ impl InitPoses {
     /// entry for the frame.
     pub fn take(&mut self, key: &str) -> Option<Result<Vec<InitDetection>, InitError>> {
         let v = self.frames.remove(key)?;
-        Some(serde_json::from_value(v).map_err(|source| InitError::Entry { key: key.to_string(), source }))
+        Some(serde_json::from_value(v).map_err(|source| InitError::Entry {
+            key: key.to_string(),
+            source,
+        }))
     }
 
     /// Whether the file has an entry for the frame.

@@ -43,7 +43,10 @@ pub struct LabelInstance {
 pub fn parse_label(bytes: &[u8]) -> Result<Vec<LabelInstance>, LabelError> {
     let root = pickle::from_slice(bytes)?;
     if !matches!(root, Value::Dict(_)) {
-        return Err(LabelError::Field { field: "<root>", reason: format!("a {} instead of a dict", root.kind()) });
+        return Err(LabelError::Field {
+            field: "<root>",
+            reason: format!("a {} instead of a dict", root.kind()),
+        });
     }
     let class_ids = ints(&root, "class_ids")?;
     let n = class_ids.len();
@@ -54,9 +57,16 @@ pub fn parse_label(bytes: &[u8]) -> Result<Vec<LabelInstance>, LabelError> {
     let rotations = floats(&root, "rotations", &[n, 3, 3])?;
     let translations = floats(&root, "translations", &[n, 3])?;
     let handles = ints(&root, "handle_visibility")?;
-    for (field, len) in [("instance_ids", instance_ids.len()), ("model_list", models.len()), ("handle_visibility", handles.len())] {
+    for (field, len) in [
+        ("instance_ids", instance_ids.len()),
+        ("model_list", models.len()),
+        ("handle_visibility", handles.len()),
+    ] {
         if len != n {
-            return Err(LabelError::Field { field, reason: format!("{len} entries for {n} class ids") });
+            return Err(LabelError::Field {
+                field,
+                reason: format!("{len} entries for {n} class ids"),
+            });
         }
     }
     Ok((0..n)
@@ -73,11 +83,17 @@ pub fn parse_label(bytes: &[u8]) -> Result<Vec<LabelInstance>, LabelError> {
 }
 
 fn field<'a>(root: &'a Value, name: &'static str) -> Result<&'a Value, LabelError> {
-    root.get(name).ok_or(LabelError::Field { field: name, reason: "missing".into() })
+    root.get(name).ok_or(LabelError::Field {
+        field: name,
+        reason: "missing".into(),
+    })
 }
 
 fn wrong(name: &'static str, v: &Value) -> LabelError {
-    LabelError::Field { field: name, reason: format!("unexpected {}", v.kind()) }
+    LabelError::Field {
+        field: name,
+        reason: format!("unexpected {}", v.kind()),
+    }
 }
 
 /// A 1-d integer array or a list of ints.
@@ -106,7 +122,10 @@ fn strings(root: &Value, name: &'static str) -> Result<Vec<String>, LabelError> 
                 other => Err(wrong(name, other)),
             })
             .collect(),
-        Value::Array(NdArray { data: pickle::ArrayData::Str(s), shape }) if shape.len() == 1 => Ok(s.clone()),
+        Value::Array(NdArray {
+            data: pickle::ArrayData::Str(s),
+            shape,
+        }) if shape.len() == 1 => Ok(s.clone()),
         other => Err(wrong(name, other)),
     }
 }
@@ -115,11 +134,17 @@ fn strings(root: &Value, name: &'static str) -> Result<Vec<String>, LabelError> 
 fn floats(root: &Value, name: &'static str, shape: &[usize]) -> Result<Vec<f64>, LabelError> {
     match field(root, name)? {
         Value::Array(a) if a.shape == shape => a.to_f64().ok_or_else(|| dtype(name, a)),
-        Value::Array(a) => Err(LabelError::Field { field: name, reason: format!("shape {:?}, expected {shape:?}", a.shape) }),
+        Value::Array(a) => Err(LabelError::Field {
+            field: name,
+            reason: format!("shape {:?}, expected {shape:?}", a.shape),
+        }),
         other => Err(wrong(name, other)),
     }
 }
 
 fn dtype(name: &'static str, a: &NdArray) -> LabelError {
-    LabelError::Field { field: name, reason: format!("non-numeric array of shape {:?}", a.shape) }
+    LabelError::Field {
+        field: name,
+        reason: format!("non-numeric array of shape {:?}", a.shape),
+    }
 }

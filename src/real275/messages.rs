@@ -45,13 +45,19 @@ pub fn ground_truth_id(frame: &Frame, index: usize) -> String {
 /// Builds the frame's messages.
 pub fn frame_messages(frame: &Frame) -> FrameMessages {
     let (sec, nanosec) = frame.stamp;
-    let header = Header { stamp: Time { sec, nanosec }, frame_id: FRAME_ID.to_string() };
+    let header = Header {
+        stamp: Time { sec, nanosec },
+        frame_id: FRAME_ID.to_string(),
+    };
     let clouds = ObjectCloudArray {
         header: header.clone(),
         clouds: frame
             .detections
             .iter()
-            .map(|d| ObjectCloud { id: d.id.clone(), cloud: encode_xyz(header.clone(), &d.points) })
+            .map(|d| ObjectCloud {
+                id: d.id.clone(),
+                cloud: encode_xyz(header.clone(), &d.points),
+            })
             .collect(),
     };
     let detections = Detection3DArray {
@@ -79,13 +85,22 @@ pub fn frame_messages(frame: &Frame) -> FrameMessages {
             })
             .collect(),
     };
-    FrameMessages { camera_info: CameraInfo::from_camera(header, &frame.camera), clouds, detections, ground_truth }
+    FrameMessages {
+        camera_info: CameraInfo::from_camera(header, &frame.camera),
+        clouds,
+        detections,
+        ground_truth,
+    }
 }
 
 /// The category name of a NOCS class id, or the number itself for ids outside 1..6
 /// (replay then reports those detections as `unknown_class`).
 fn class_name(class_id: i64) -> String {
-    match usize::try_from(class_id).ok().and_then(|c| c.checked_sub(1)).and_then(Category::from_index) {
+    match usize::try_from(class_id)
+        .ok()
+        .and_then(|c| c.checked_sub(1))
+        .and_then(Category::from_index)
+    {
         Some(c) => c.name().to_string(),
         None => class_id.to_string(),
     }
@@ -100,7 +115,11 @@ mod tests {
     use nalgebra::{Matrix3, Point3, Vector3};
 
     fn pose(x: f64) -> PoseEstimate {
-        PoseEstimate { rotation: Matrix3::identity(), translation: Vector3::new(x, 0.0, 1.0), size: Vector3::repeat(0.1) }
+        PoseEstimate {
+            rotation: Matrix3::identity(),
+            translation: Vector3::new(x, 0.0, 1.0),
+            size: Vector3::repeat(0.1),
+        }
     }
 
     fn detection(k: usize, class_id: i64, gt: Option<usize>, overlap: f64) -> Detection {
@@ -130,22 +149,43 @@ mod tests {
             camera: Camera::REAL275,
             // Two detections of the mug (the better overlap names it), one of nothing
             // in the label, one with a class id outside 1..6.
-            detections: vec![detection(0, 6, Some(0), 0.6), detection(1, 6, Some(0), 0.9), detection(2, 4, None, 0.0), detection(3, 9, None, 0.0)],
+            detections: vec![
+                detection(0, 6, Some(0), 0.6),
+                detection(1, 6, Some(0), 0.9),
+                detection(2, 4, None, 0.0),
+                detection(3, 9, None, 0.0),
+            ],
             ground_truth: vec![gt(1, 6, false), gt(2, 1, true), gt(3, 6, true)],
             meta_absent: 0,
         };
         let m = frame_messages(&frame);
-        assert_eq!(m.camera_info.header.stamp, Time { sec: 4001, nanosec: 200_000_000 });
+        assert_eq!(
+            m.camera_info.header.stamp,
+            Time {
+                sec: 4001,
+                nanosec: 200_000_000
+            }
+        );
         assert_eq!(m.detections.detections[3].results[0].hypothesis.class_id, "9");
         assert_eq!(m.detections.detections[0].results[0].hypothesis.class_id, "mug");
-        assert_eq!(m.clouds.clouds.iter().map(|c| c.id.as_str()).collect::<Vec<_>>(), ["scene_4/0012/0", "scene_4/0012/1", "scene_4/0012/2", "scene_4/0012/3"]);
+        assert_eq!(
+            m.clouds.clouds.iter().map(|c| c.id.as_str()).collect::<Vec<_>>(),
+            ["scene_4/0012/0", "scene_4/0012/1", "scene_4/0012/2", "scene_4/0012/3"]
+        );
         let (objects, failures) = parse_ground_truth(&m.ground_truth);
         assert!(failures.is_empty());
         let ids: Vec<&str> = objects.iter().map(|o| o.id.as_str()).collect();
         assert_eq!(ids, ["scene_4/0012/1", "scene_4/0012/gt_1", "scene_4/0012/gt_2"]);
-        assert_eq!(objects.iter().map(|o| o.handle_visible).collect::<Vec<_>>(), [Some(false), None, Some(true)]);
+        assert_eq!(
+            objects.iter().map(|o| o.handle_visible).collect::<Vec<_>>(),
+            [Some(false), None, Some(true)]
+        );
         assert_eq!(objects[1].class, "bottle");
         assert!((objects[2].estimate.translation.x - 13.0).abs() < 1e-12);
-        assert!(m.ground_truth.detections.iter().all(|d| d.results[0].hypothesis.score == 1.0));
+        assert!(m
+            .ground_truth
+            .detections
+            .iter()
+            .all(|d| d.results[0].hypothesis.score == 1.0));
     }
 }

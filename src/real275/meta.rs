@@ -39,9 +39,17 @@ pub fn parse_meta(text: &str) -> Result<Vec<MetaEntry>, MetaError> {
         match fields.as_slice() {
             [] => continue,
             [inst, class, model] => {
-                let instance_id = inst.parse().map_err(|_| err(format!("instance id {inst:?} is not a number")))?;
-                let class_id = class.parse().map_err(|_| err(format!("class id {class:?} is not a number")))?;
-                out.push(MetaEntry { instance_id, class_id, model: (*model).to_string() });
+                let instance_id = inst
+                    .parse()
+                    .map_err(|_| err(format!("instance id {inst:?} is not a number")))?;
+                let class_id = class
+                    .parse()
+                    .map_err(|_| err(format!("class id {class:?} is not a number")))?;
+                out.push(MetaEntry {
+                    instance_id,
+                    class_id,
+                    model: (*model).to_string(),
+                });
             }
             _ => return Err(err(format!("expected `instance_id class_id model_name`, got {raw:?}"))),
         }
@@ -57,9 +65,24 @@ mod tests {
     fn parses_lines_and_rejects_garbage() {
         let m = parse_meta("1 2 bowl_a\n\n9 6 mug_b\n").unwrap();
         assert_eq!(m.len(), 2);
-        assert_eq!(m[1], MetaEntry { instance_id: 9, class_id: 6, model: "mug_b".into() });
+        assert_eq!(
+            m[1],
+            MetaEntry {
+                instance_id: 9,
+                class_id: 6,
+                model: "mug_b".into()
+            }
+        );
         assert_eq!(m[1].category(), Some(Category::Mug));
-        assert_eq!(MetaEntry { instance_id: 1, class_id: 0, model: String::new() }.category(), None);
+        assert_eq!(
+            MetaEntry {
+                instance_id: 1,
+                class_id: 0,
+                model: String::new()
+            }
+            .category(),
+            None
+        );
         assert_eq!(parse_meta("1 2\n").unwrap_err().line, 1);
         assert!(parse_meta("1 2 a\nx 2 b\n").unwrap_err().reason.contains("\"x\""));
     }

@@ -204,7 +204,12 @@ impl Dtype {
             Kind::Unicode if width <= 1 << 20 => width * 4,
             _ => return Err(unsupported()),
         };
-        Ok(Dtype { descr: descr.to_string(), kind, itemsize, big_endian: false })
+        Ok(Dtype {
+            descr: descr.to_string(),
+            kind,
+            itemsize,
+            big_endian: false,
+        })
     }
 
     /// Decodes `count` elements from `raw`, whose length (`count * itemsize`) the
@@ -250,10 +255,8 @@ impl Dtype {
             Kind::Unsigned => ArrayData::Int(
                 chunks
                     .map(|c| {
-                        i64::try_from(word(c)).map_err(|_| PickleError::UnsupportedDtype(format!(
-                            "{} value above i64::MAX",
-                            self.descr
-                        )))
+                        i64::try_from(word(c))
+                            .map_err(|_| PickleError::UnsupportedDtype(format!("{} value above i64::MAX", self.descr)))
                     })
                     .collect::<Result<_, _>>()?,
             ),
@@ -264,7 +267,11 @@ impl Dtype {
                         c.chunks_exact(4)
                             .map(|u| {
                                 let u: [u8; 4] = u.try_into().expect("chunks_exact(4)");
-                                if be { u32::from_be_bytes(u) } else { u32::from_le_bytes(u) }
+                                if be {
+                                    u32::from_be_bytes(u)
+                                } else {
+                                    u32::from_le_bytes(u)
+                                }
                             })
                             .take_while(|&u| u != 0)
                             .map(|u| {
@@ -361,7 +368,13 @@ const MAX_DEPTH: usize = 64;
 
 /// Decodes one pickle held in memory.
 pub fn from_slice(data: &[u8]) -> Result<Value, PickleError> {
-    let obj = Machine { data, pos: 0, stack: Vec::new(), memo: HashMap::new() }.run()?;
+    let obj = Machine {
+        data,
+        pos: 0,
+        stack: Vec::new(),
+        memo: HashMap::new(),
+    }
+    .run()?;
     to_value(&obj, 0)
 }
 
@@ -433,7 +446,10 @@ fn opcode_name(code: u8) -> &'static str {
 
 impl<'a> Machine<'a> {
     fn malformed(&self, offset: usize, reason: impl Into<String>) -> PickleError {
-        PickleError::Malformed { offset, reason: reason.into() }
+        PickleError::Malformed {
+            offset,
+            reason: reason.into(),
+        }
     }
 
     fn take(&mut self, n: usize) -> Result<&'a [u8], PickleError> {
@@ -460,7 +476,10 @@ impl<'a> Machine<'a> {
     fn line(&mut self) -> Result<&'a str, PickleError> {
         let start = self.pos;
         let rest = &self.data[start..];
-        let nl = rest.iter().position(|&b| b == b'\n').ok_or(PickleError::Truncated(self.data.len()))?;
+        let nl = rest
+            .iter()
+            .position(|&b| b == b'\n')
+            .ok_or(PickleError::Truncated(self.data.len()))?;
         self.pos = start + nl + 1;
         std::str::from_utf8(&rest[..nl]).map_err(|_| self.malformed(start, "non-UTF-8 text line"))
     }
@@ -478,7 +497,10 @@ impl<'a> Machine<'a> {
 
     fn top(&mut self, offset: usize) -> Result<&mut Obj, PickleError> {
         match self.stack.last_mut() {
-            Some(Obj::Mark) | None => Err(PickleError::Malformed { offset, reason: "stack underflow".into() }),
+            Some(Obj::Mark) | None => Err(PickleError::Malformed {
+                offset,
+                reason: "stack underflow".into(),
+            }),
             Some(o) => Ok(o),
         }
     }
@@ -534,7 +556,7 @@ impl<'a> Machine<'a> {
     }
 
     fn set_items(&mut self, offset: usize, items: Vec<Obj>) -> Result<(), PickleError> {
-        if items.len() % 2 != 0 {
+        if !items.len().is_multiple_of(2) {
             return Err(self.malformed(offset, "odd number of items for a dict"));
         }
         let mut pairs = Vec::with_capacity(items.len() / 2);
@@ -611,7 +633,10 @@ impl<'a> Machine<'a> {
                     // -1 means "the descr's size"; otherwise it must agree with it.
                     let d = dt.borrow();
                     if elsize >= 0 && usize::try_from(elsize).ok() != Some(d.itemsize) {
-                        return Err(PickleError::UnsupportedDtype(format!("{} with element size {elsize}", d.descr)));
+                        return Err(PickleError::UnsupportedDtype(format!(
+                            "{} with element size {elsize}",
+                            d.descr
+                        )));
                     }
                 }
                 if state.iter().skip(2).take(3).any(|o| !matches!(o, Obj::None)) {
@@ -664,11 +689,21 @@ impl<'a> Machine<'a> {
         if expected != Some(raw.len()) {
             return Err(self.malformed(
                 offset,
-                format!("ndarray {:?} of {} needs {:?} bytes, the pickle holds {}", shape, dtype.descr, expected, raw.len()),
+                format!(
+                    "ndarray {:?} of {} needs {:?} bytes, the pickle holds {}",
+                    shape,
+                    dtype.descr,
+                    expected,
+                    raw.len()
+                ),
             ));
         }
         let data = dtype.decode(raw, count.unwrap_or(0))?;
-        let data = if fortran && shape.len() > 1 { to_c_order(data, &shape) } else { data };
+        let data = if fortran && shape.len() > 1 {
+            to_c_order(data, &shape)
+        } else {
+            data
+        };
         Ok(NdArray { shape, data })
     }
 
@@ -720,11 +755,15 @@ impl<'a> Machine<'a> {
                     self.stack.push(Obj::Int(i64::from(v)));
                 }
                 0x8a | 0x8b => {
-                    let n = if code == 0x8a { usize::from(self.u8()?) } else { self.u32()? as usize };
+                    let n = if code == 0x8a {
+                        usize::from(self.u8()?)
+                    } else {
+                        self.u32()? as usize
+                    };
                     let bytes = self.take(n)?;
-                    self.stack.push(Obj::Int(long_from_le(bytes).ok_or_else(|| {
-                        self.malformed(offset, "integer does not fit in 64 bits")
-                    })?));
+                    self.stack.push(Obj::Int(
+                        long_from_le(bytes).ok_or_else(|| self.malformed(offset, "integer does not fit in 64 bits"))?,
+                    ));
                 }
                 b'G' => {
                     let v = f64::from_be_bytes(self.take(8)?.try_into().expect("8 bytes"));
@@ -756,7 +795,11 @@ impl<'a> Machine<'a> {
                 }
                 0x85..=0x87 => {
                     let n = usize::from(code - 0x84);
-                    if self.stack.len() < n || self.stack[self.stack.len() - n..].iter().any(|o| matches!(o, Obj::Mark)) {
+                    if self.stack.len() < n
+                        || self.stack[self.stack.len() - n..]
+                            .iter()
+                            .any(|o| matches!(o, Obj::Mark))
+                    {
                         return Err(self.malformed(offset, "stack underflow"));
                     }
                     let items = self.stack.split_off(self.stack.len() - n);
@@ -803,7 +846,10 @@ impl<'a> Machine<'a> {
                 b'b' => self.build(offset)?,
                 b'p' => {
                     let idx = self.line()?;
-                    let idx = idx.trim().parse().map_err(|_| self.malformed(offset, "PUT index is not a number"))?;
+                    let idx = idx
+                        .trim()
+                        .parse()
+                        .map_err(|_| self.malformed(offset, "PUT index is not a number"))?;
                     self.memo_put(offset, idx)?;
                 }
                 b'q' => {
@@ -820,7 +866,10 @@ impl<'a> Machine<'a> {
                 }
                 b'g' => {
                     let idx = self.line()?;
-                    let idx = idx.trim().parse().map_err(|_| self.malformed(offset, "GET index is not a number"))?;
+                    let idx = idx
+                        .trim()
+                        .parse()
+                        .map_err(|_| self.malformed(offset, "GET index is not a number"))?;
                     self.memo_get(offset, idx)?;
                 }
                 b'h' => {
@@ -832,7 +881,11 @@ impl<'a> Machine<'a> {
                     self.memo_get(offset, idx)?;
                 }
                 other => {
-                    return Err(PickleError::UnsupportedOpcode { code: other, name: opcode_name(other), offset });
+                    return Err(PickleError::UnsupportedOpcode {
+                        code: other,
+                        name: opcode_name(other),
+                        offset,
+                    });
                 }
             }
         }
@@ -924,7 +977,10 @@ mod tests {
         assert_eq!(long_from_le(&[]), Some(0));
         assert_eq!(long_from_le(&[0xff]), Some(-1));
         assert_eq!(long_from_le(&[0x00, 0x01]), Some(256));
-        assert_eq!(long_from_le(&[0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x7f, 0x00]), Some(i64::MAX));
+        assert_eq!(
+            long_from_le(&[0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x7f, 0x00]),
+            Some(i64::MAX)
+        );
         assert_eq!(long_from_le(&[0, 0, 0, 0, 0, 0, 0, 0, 1]), None);
     }
 
@@ -939,7 +995,17 @@ mod tests {
     fn unknown_opcode_and_truncation_are_errors() {
         // Protocol 2, then INST (protocol 0, outside the subset).
         let err = from_slice(&[0x80, 2, b'i']).unwrap_err();
-        assert!(matches!(err, PickleError::UnsupportedOpcode { code: b'i', name: "INST", offset: 2 }), "{err}");
+        assert!(
+            matches!(
+                err,
+                PickleError::UnsupportedOpcode {
+                    code: b'i',
+                    name: "INST",
+                    offset: 2
+                }
+            ),
+            "{err}"
+        );
         assert_eq!(from_slice(&[0x80, 2, b'J', 1]).unwrap_err(), PickleError::Truncated(4));
         assert!(from_slice(&[0x80, 2]).is_err());
     }
@@ -958,6 +1024,10 @@ mod tests {
         p.extend_from_slice(b"(K\x03X\x01\x00\x00\x00<NNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tb");
         p.extend_from_slice(b"\x89C\x08\x00\x00\x00\x00\x00\x00\xf0\x3ftb.");
         let err = from_slice(&p).unwrap_err();
-        assert!(err.to_string().contains("needs Some(8000000000) bytes, the pickle holds 8"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("needs Some(8000000000) bytes, the pickle holds 8"),
+            "{err}"
+        );
     }
 }

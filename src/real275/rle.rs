@@ -147,7 +147,12 @@ impl CocoRle {
         }
         let covered = runs.iter().try_fold(0u64, |a, &r| a.checked_add(r)).unwrap_or(u64::MAX);
         if covered != expected {
-            return Err(RleError::LengthMismatch { covered, expected, height, width });
+            return Err(RleError::LengthMismatch {
+                covered,
+                expected,
+                height,
+                width,
+            });
         }
         let (h, w) = (height as usize, width as usize);
         let mut pixels = vec![false; h * w];
@@ -169,7 +174,12 @@ impl CocoRle {
     pub fn decode_for(&self, width: u32, height: u32) -> Result<Mask, RleError> {
         let [rle_h, rle_w] = self.size;
         if (rle_h, rle_w) != (height, width) {
-            return Err(RleError::SizeMismatch { rle_h, rle_w, img_h: height, img_w: width });
+            return Err(RleError::SizeMismatch {
+                rle_h,
+                rle_w,
+                img_h: height,
+                img_w: width,
+            });
         }
         self.decode()
     }
@@ -204,30 +214,65 @@ mod tests {
     fn compressed_round_trip_with_negative_deltas() {
         let runs = [5i64, 3, 1000, 2, 7, 40000, 1, 0, 12];
         let s = encode_counts(&runs);
-        assert_eq!(decode_counts(&s).unwrap(), runs.iter().map(|&r| r as u64).collect::<Vec<_>>());
+        assert_eq!(
+            decode_counts(&s).unwrap(),
+            runs.iter().map(|&r| r as u64).collect::<Vec<_>>()
+        );
     }
 
     #[test]
     fn runs_are_column_major() {
         // 2x3 mask; column-major order (r0c0, r1c0, r0c1, r1c1, r0c2, r1c2):
         // 0 1 | 1 0 | 0 1  → runs 1,2,2,1
-        let rle = CocoRle { size: [2, 3], counts: Counts::Runs(vec![1, 2, 2, 1]) };
+        let rle = CocoRle {
+            size: [2, 3],
+            counts: Counts::Runs(vec![1, 2, 2, 1]),
+        };
         let m = rle.decode().unwrap();
         assert_eq!(m.pixels, vec![false, true, false, true, false, true]);
         assert_eq!(m.area(), 3);
-        let c = CocoRle { size: [2, 3], counts: Counts::Compressed(encode_counts(&[1, 2, 2, 1])) };
+        let c = CocoRle {
+            size: [2, 3],
+            counts: Counts::Compressed(encode_counts(&[1, 2, 2, 1])),
+        };
         assert_eq!(c.decode().unwrap(), m);
     }
 
     #[test]
     fn bad_inputs_are_errors() {
-        let short = CocoRle { size: [2, 3], counts: Counts::Runs(vec![1, 2]) };
-        assert!(matches!(short.decode(), Err(RleError::LengthMismatch { covered: 3, expected: 6, .. })));
-        let huge = CocoRle { size: [1 << 20, 1 << 20], counts: Counts::Runs(vec![1 << 40]) };
-        assert_eq!(huge.decode().unwrap_err(), RleError::TooLarge { height: 1 << 20, width: 1 << 20 });
+        let short = CocoRle {
+            size: [2, 3],
+            counts: Counts::Runs(vec![1, 2]),
+        };
+        assert!(matches!(
+            short.decode(),
+            Err(RleError::LengthMismatch {
+                covered: 3,
+                expected: 6,
+                ..
+            })
+        ));
+        let huge = CocoRle {
+            size: [1 << 20, 1 << 20],
+            counts: Counts::Runs(vec![1 << 40]),
+        };
+        assert_eq!(
+            huge.decode().unwrap_err(),
+            RleError::TooLarge {
+                height: 1 << 20,
+                width: 1 << 20
+            }
+        );
         assert_eq!(decode_counts("ab~").unwrap_err(), RleError::BadString(2));
-        assert_eq!(decode_counts("1i").unwrap_err(), RleError::BadString(2), "unfinished group");
-        let wrong = CocoRle { size: [480, 640], counts: Counts::Runs(vec![480 * 640]) };
+        assert_eq!(
+            decode_counts("1i").unwrap_err(),
+            RleError::BadString(2),
+            "unfinished group"
+        );
+        let wrong = CocoRle {
+            size: [480, 640],
+            counts: Counts::Runs(vec![480 * 640]),
+        };
         assert!(matches!(wrong.decode_for(640, 400), Err(RleError::SizeMismatch { .. })));
         // A delta that makes a run negative.
         let neg = decode_counts(&encode_counts(&[1, 5, 1, -3]));
