@@ -130,21 +130,103 @@ fn strings(root: &Value, name: &'static str) -> Result<Vec<String>, LabelError> 
     }
 }
 
-/// A float (or integer) array of exactly `shape`.
+/// A float (or integer) array of exactly `shape`: a numpy array, or nested lists or
+/// tuples of numbers and numpy scalars/arrays (some tools store per-instance values
+/// that way).
 fn floats(root: &Value, name: &'static str, shape: &[usize]) -> Result<Vec<f64>, LabelError> {
-    match field(root, name)? {
-        Value::Array(a) if a.shape == shape => a.to_f64().ok_or_else(|| dtype(name, a)),
-        Value::Array(a) => Err(LabelError::Field {
+    let mut out = Vec::new();
+    let mut got = Vec::new();
+    flatten(field(root, name)?, 0, &mut got, &mut out).map_err(|reason| LabelError::Field { field: name, reason })?;
+    // An empty list has no inner dimensions to show; it stands for any empty shape.
+    let empty_list = out.is_empty() && got == [0] && shape.first() == Some(&0);
+    if got != shape && !empty_list {
+        return Err(LabelError::Field {
             field: name,
-            reason: format!("shape {:?}, expected {shape:?}", a.shape),
-        }),
-        other => Err(wrong(name, other)),
+            reason: format!("shape {got:?}, expected {shape:?}"),
+        });
     }
+    Ok(out)
+}
+
+/// Appends `v`'s numbers to `out` in C order and records its shape in `shape`
+/// (checking that nested lists are rectangular).
+fn flatten(v: &Value, depth: usize, shape: &mut Vec<usize>, out: &mut Vec<f64>) -> Result<(), String> {
+    fn dim(shape: &mut Vec<usize>, axis: usize, n: usize) -> Result<(), String> {
+        match shape.get(axis) {
+            None => shape.push(n),
+            Some(&m) if m == n => {}
+            Some(&m) => return Err(format!("ragged nesting: {n} items where {m} were expected")),
+        }
+        Ok(())
+    }
+    match v {
+        Value::Float(x) => out.push(*x),
+        Value::Int(i) => out.push(*i as f64),
+        Value::Bool(b) => out.push(f64::from(u8::from(*b))),
+        Value::Array(a) => {
+            for (i, &n) in a.shape.iter().enumerate() {
+                dim(shape, depth + i, n)?;
+            }
+            out.extend(
+                a.to_f64()
+                    .ok_or_else(|| format!("non-numeric array of shape {:?}", a.shape))?,
+            );
+        }
+        Value::List(items) | Value::Tuple(items) => {
+            dim(shape, depth, items.len())?;
+            for item in items {
+                flatten(item, depth + 1, shape, out)?;
+            }
+        }
+        other => return Err(format!("unexpected {}", other.kind())),
+    }
+    Ok(())
 }
 
 fn dtype(name: &'static str, a: &NdArray) -> LabelError {
     LabelError::Field {
         field: name,
         reason: format!("non-numeric array of shape {:?}", a.shape),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dict(items: Vec<(&str, Value)>) -> Value {
+        Value::Dict(items.into_iter().map(|(k, v)| (Value::Str(k.into()), v)).collect())
+    }
+
+    #[test]
+    fn lists_of_numbers_stand_in_for_arrays_and_shapes_are_checked() {
+        let floats3 = |x: f64| Value::List(vec![Value::Float(x), Value::Int(0), Value::Float(1.0)]);
+        let root = dict(vec![
+            ("vals", Value::List(vec![floats3(1.0), floats3(2.0)])),
+            (
+                "ragged",
+                Value::List(vec![floats3(1.0), Value::List(vec![Value::Float(1.0)])]),
+            ),
+        ]);
+        assert_eq!(
+            floats(&root, "vals", &[2, 3]).unwrap(),
+            vec![1.0, 0.0, 1.0, 2.0, 0.0, 1.0]
+        );
+        assert!(floats(&root, "vals", &[3, 2])
+            .unwrap_err()
+            .to_string()
+            .contains("shape [2, 3]"));
+        assert!(floats(&root, "ragged", &[2, 3])
+            .unwrap_err()
+            .to_string()
+            .contains("ragged"));
+        assert!(floats(&root, "missing", &[1])
+            .unwrap_err()
+            .to_string()
+            .contains("missing"));
+        let empty = dict(vec![("none", Value::List(vec![]))]);
+        assert_eq!(floats(&empty, "none", &[0, 3, 3]).unwrap(), Vec::<f64>::new());
+        let not_dict = parse_label(b"\x80\x02K\x01.").unwrap_err();
+        assert!(not_dict.to_string().contains("a int instead of a dict"), "{not_dict}");
     }
 }
