@@ -293,16 +293,10 @@ pub fn load_frame(
         source,
     })?;
 
-    let present: Vec<bool> = {
-        let mut p = vec![false; 256];
-        for &id in &mask.ids {
-            p[usize::from(id)] = true;
-        }
-        p
-    };
+    let instance_areas = instance_areas(&mask);
     let meta_absent = meta
         .iter()
-        .filter(|m| m.instance_id > 254 || !present[m.instance_id as usize])
+        .filter(|m| m.instance_id > 254 || instance_areas[m.instance_id as usize] == 0)
         .count();
     for l in &labels {
         if let Some(m) = meta.iter().find(|m| i64::from(m.instance_id) == l.instance_id) {
@@ -326,7 +320,6 @@ pub fn load_frame(
         height: depth.height,
     };
     let ground_truth: Vec<GroundTruth> = labels.into_iter().map(ground_truth_of).collect();
-    let instance_areas = instance_areas(&mask);
     let mut detections = Vec::with_capacity(init.len());
     for (k, d) in init.into_iter().enumerate() {
         let seg = d
