@@ -17,5 +17,7 @@ pub mod priors;
 pub mod real275;
 pub mod refine;
 pub mod replay;
+pub mod ros;
 pub mod status;
 pub mod synth;
+pub mod train;
