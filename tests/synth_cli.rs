@@ -111,3 +111,47 @@ fn malformed_options_are_refused_with_a_clear_message() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("/nonexistent"), "{err}");
 }
+
+#[test]
+fn the_official_python_readers_decode_the_bag_to_the_librarys_values() {
+    let lib = ModelLibrary::load(Path::new(MODELS)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_bag(dir.path(), "py.mcap", "test", "4");
+    let script = r#"
+import sys
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    for schema, channel, message, m in reader.iter_decoded_messages():
+        if channel.topic == "/georef/ground_truth":
+            for d in m.detections:
+                p = d.results[0].pose.pose.position
+                hv = d.results[1].hypothesis.score if len(d.results) > 1 else -1.0
+                print("gt", d.id, d.results[0].hypothesis.class_id, p.x, p.y, p.z, d.bbox.size.x, hv)
+        elif channel.topic == "/georef/object_clouds":
+            for c in m.clouds:
+                print("cloud", c.id, c.cloud.width * c.cloud.height)
+"#;
+    let out = Command::new("python3").args(["-c", script, path.to_str().unwrap()]).output().unwrap();
+    assert!(out.status.success(), "python: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let gen = SceneGenerator::new(&lib, SceneConfig { split: Split::Test, seed: 4, ..SceneConfig::default() }).unwrap();
+    let mut expected = Vec::new();
+    for i in 0..3 {
+        let f = gen.frame(i);
+        for (k, o) in f.objects.iter().enumerate() {
+            let hv = o.handle_visible.map_or(-1.0, |v| if v { 1.0 } else { 0.0 });
+            let t = o.gt.translation;
+            expected.push(format!("gt {i}-{k} {} {:?} {:?} {:?} {:?} {hv:?}", o.category, t.x, t.y, t.z, o.gt.size.x));
+        }
+        for (k, o) in f.objects.iter().enumerate() {
+            expected.push(format!("cloud {i}-{k} {}", o.points.len()));
+        }
+    }
+    // Python's repr() of a float and Rust's {:?} print the same shortest round-trip digits.
+    let mut got_sorted: Vec<String> = text.lines().map(str::to_string).collect();
+    got_sorted.sort();
+    expected.sort();
+    assert_eq!(got_sorted, expected);
+}
