@@ -157,7 +157,7 @@ fn bad_detections_fail_alone_with_the_refiners_status_codes() {
     }
     // Without a prior for the category: unknown class, with a reason.
     let none = IcpRefiner::new(&Priors::empty(), IcpConfig::default());
-    let e = none.refine_batch(&f.camera, &[good.clone()], &RefineOptions::default()).remove(0).unwrap_err();
+    let e = none.refine_batch(&f.camera, std::slice::from_ref(&good), &RefineOptions::default()).remove(0).unwrap_err();
     assert_eq!(e.code, UnknownClass);
     assert!(e.reason.contains("prior"), "{}", e.reason);
 }

@@ -184,7 +184,8 @@ impl IcpRefiner {
                 let a = k as f64 / total;
                 let pp = self.config.point_to_point * (1.0 - a) + self.config.point_to_point_final * a;
                 let visible = surfels.as_ref().map(|s| visible_points(camera, s, prior, &state));
-                state = self.step(prior, &observed, visible.as_deref(), &state, &log_s0, kernel, pp);
+                let weights = Weights { kernel, point_to_point: pp };
+                state = self.step(prior, &observed, visible.as_deref(), &state, &log_s0, weights);
                 k += 1;
                 kernel = (kernel * self.config.kernel_decay).max(self.config.kernel_min_m);
             }
@@ -205,9 +206,9 @@ impl IcpRefiner {
         visible: Option<&[usize]>,
         st: &State,
         log_s0: &Vector3<f64>,
-        kernel: f64,
-        point_to_point: f64,
+        weights: Weights,
     ) -> State {
+        let Weights { kernel, point_to_point } = weights;
         let size = st.log_size.map(f64::exp);
         let r = st.rotation;
         let model: Vec<Vector3<f64>> = prior.points.iter().map(|p| r * p.component_mul(&size) + st.translation).collect();
@@ -279,6 +280,15 @@ impl IcpRefiner {
             log_size: st.log_size + Vector3::new(delta[6], delta[7], delta[8]),
         }
     }
+}
+
+/// One iteration's place on the schedule.
+#[derive(Debug, Clone, Copy)]
+struct Weights {
+    /// The Geman-McClure scale (metres).
+    kernel: f64,
+    /// The point-to-point residuals' weight.
+    point_to_point: f64,
 }
 
 /// The estimate as ICP iterates on it.

@@ -239,7 +239,7 @@ impl InitNoise {
                 return Err(format!("initial-pose noise {name} = {v} must be finite and >= 0"));
             }
         }
-        if !(self.rot_max_deg <= 180.0) {
+        if self.rot_max_deg > 180.0 {
             return Err(format!("initial-pose noise rot_max_deg = {} must be <= 180", self.rot_max_deg));
         }
         if !(self.trans_z_stretch.is_finite() && self.trans_z_stretch > 0.0) {

@@ -30,7 +30,7 @@ pub fn object_label(object: usize, surfel: usize) -> u32 {
 
 /// The object index and surfel index of an object label.
 pub fn split_label(label: u32) -> Option<(usize, usize)> {
-    (label < LABEL_TABLE).then(|| ((label >> 16) as usize, (label & 0xffff) as usize))
+    (label < LABEL_TABLE).then_some(((label >> 16) as usize, (label & 0xffff) as usize))
 }
 
 /// A surfel set placed in the camera frame.
