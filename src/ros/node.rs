@@ -253,7 +253,8 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     }
     param_task.abort();
     diag_task.abort();
-    spinner_task.abort();
+    // Dropping the node (at return) stops the spinner task itself.
+    drop(spinner_task);
     Ok(())
 }
 
@@ -394,6 +395,14 @@ fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &Sha
             }
         }
         let out = frame_outputs(&p.frame, &results, started.elapsed());
+        tracing::debug!(
+            "frame {}.{:09}: {} refined, {} statuses in {:.1} ms",
+            p.frame.header.stamp.sec,
+            p.frame.header.stamp.nanosec,
+            out.refined.detections.len(),
+            out.statuses.len(),
+            started.elapsed().as_secs_f64() * 1e3
+        );
         if let Err(e) = outputs.refined.publish(out.refined) {
             tracing::warn!("cannot publish refined detections: {e:?}");
         }

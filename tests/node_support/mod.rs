@@ -44,7 +44,7 @@ impl ChildGuard {
         let child = Command::new(georef_bin())
             .args(args)
             .current_dir(root())
-            .env("RUST_LOG", "info")
+            .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
             .stdout(Stdio::null())
             .stderr(err)
             .spawn()

@@ -1,0 +1,145 @@
+//! End to end over DDS (in a private network namespace): `georef play` a bag into
+//! `georef node`, `georef record` its outputs, and check that every detection came back
+//! refined exactly as `georef replay` refines the same bag with the same weights.
+
+#[path = "node_support/mod.rs"]
+mod support;
+
+use georef::bag::{BagReader, BagWriter};
+use georef::geometry::Camera;
+use georef::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray, RefinementStatus};
+use georef::msgs::pointcloud::encode_xyz;
+use georef::msgs::sensor_msgs::CameraInfo;
+use georef::msgs::vision_msgs::Detection3DArray;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+use support::*;
+
+const FRAMES: i32 = 6;
+const CLASSES: [&str; 4] = ["mug", "bowl", "can", "laptop"];
+
+/// A bag of FRAMES frames at 10 Hz, four detections each, plus one unknown class.
+fn write_bag(path: &Path) -> usize {
+    let mut w = BagWriter::create(path).unwrap();
+    let t0 = 1_000_000_000_000u64;
+    w.write("/camera/camera_info", t0, &CameraInfo::from_camera(header(1000, 0), &Camera::REAL275)).unwrap();
+    let mut detections = 0;
+    for f in 0..FRAMES {
+        let h = header(1000, (f as u32 + 1) * 100_000_000);
+        let log_time = t0 + (f as u64 + 1) * 100_000_000;
+        let mut dets = Vec::new();
+        let mut clouds = Vec::new();
+        for (k, class) in CLASSES.iter().chain(["teapot"].iter()).enumerate() {
+            let center = [0.1 * k as f64 - 0.2, 0.03 * f as f64 - 0.05, 0.65 + 0.02 * k as f64];
+            let size = [0.1 + 0.01 * k as f64, 0.12, 0.08];
+            let id = format!("f{f}/{class}");
+            dets.push(detection(&h, &id, class, center, size));
+            clouds.push(ObjectCloud { id: id.clone(), cloud: encode_xyz(h.clone(), &box_points(center, size, 400, (f * 10) as u64 + k as u64)) });
+            detections += 1;
+        }
+        w.write("/georef/object_clouds", log_time, &ObjectCloudArray { header: h.clone(), clouds }).unwrap();
+        w.write("/georef/detections", log_time, &Detection3DArray { header: h, detections: dets }).unwrap();
+    }
+    w.finish().unwrap();
+    detections
+}
+
+type Key = (u64, String);
+
+/// Refined poses (position, orientation, size) and status codes by (stamp, id).
+fn outputs(path: &Path) -> (BTreeMap<Key, [f64; 10]>, BTreeMap<Key, (u8, u32)>) {
+    let mut refined = BTreeMap::new();
+    let mut statuses = BTreeMap::new();
+    for m in BagReader::open(path).unwrap() {
+        let m = m.unwrap();
+        match m.topic() {
+            "/georef/refined" => {
+                let a: Detection3DArray = m.decode().unwrap();
+                for d in a.detections {
+                    let p = d.results[0].pose.pose;
+                    let v = [
+                        p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+                        p.orientation.w, d.bbox.size.x, d.bbox.size.y, d.bbox.size.z,
+                    ];
+                    refined.insert((a.header.stamp.as_nanos(), d.id), v);
+                }
+            }
+            "/georef/status" => {
+                let s: RefinementStatus = m.decode().unwrap();
+                statuses.insert((s.header.stamp.as_nanos(), s.id.clone()), (s.code, s.iterations));
+            }
+            _ => {}
+        }
+    }
+    (refined, statuses)
+}
+
+#[test]
+fn played_bag_comes_back_refined_as_replay_refines_it() {
+    if !enter_netns("played_bag_comes_back_refined_as_replay_refines_it") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let model = random_model(d);
+    let input = d.join("in.mcap");
+    let detections = write_bag(&input);
+
+    let replayed = d.join("replay.mcap");
+    let out = Command::new(georef_bin())
+        .current_dir(root())
+        .args(["replay", input.to_str().unwrap(), "--out", replayed.to_str().unwrap(), "--model", model.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "replay failed: {}", String::from_utf8_lossy(&out.stderr));
+
+    let node_log = d.join("node.log");
+    let model_arg = format!("model_path:={}", model.display());
+    // `all`: every frame is refined however slow this machine is, as replay does.
+    let mut node = ChildGuard::georef(
+        &["node", "--params", "config/georef.yaml", "-p", &model_arg, "-p", "frame_policy:=all", "-p", "queue_depth:=10"],
+        &node_log,
+    );
+    assert!(wait_for_log(&node_log, "inputs /camera/camera_info", Duration::from_secs(30)), "{}", std::fs::read_to_string(&node_log).unwrap());
+
+    let recorded = d.join("rec.mcap");
+    let rec_log = d.join("record.log");
+    let expected_messages = (FRAMES as usize + detections).to_string();
+    let mut rec = ChildGuard::georef(
+        &["record", "--out", recorded.to_str().unwrap(), "--max-messages", &expected_messages, "/georef/refined", "/georef/status"],
+        &rec_log,
+    );
+    for t in ["recording /georef/refined", "recording /georef/status"] {
+        assert!(wait_for_log(&rec_log, t, Duration::from_secs(20)), "{}", std::fs::read_to_string(&rec_log).unwrap());
+    }
+    std::thread::sleep(Duration::from_millis(500));
+
+    let play = Command::new(georef_bin())
+        .current_dir(root())
+        .args(["play", input.to_str().unwrap(), "--wait-for-subscribers", "10"])
+        .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
+        .output()
+        .unwrap();
+    assert!(play.status.success(), "play failed: {}", String::from_utf8_lossy(&play.stderr));
+
+    if rec.wait(Duration::from_secs(30)) != Some(0) {
+        panic!("record did not finish:\n{}\nnode:\n{}", std::fs::read_to_string(&rec_log).unwrap(), std::fs::read_to_string(&node_log).unwrap());
+    }
+    let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
+    assert_eq!(code, Some(0));
+
+    let (want_refined, want_status) = outputs(&replayed);
+    let (got_refined, got_status) = outputs(&recorded);
+    assert_eq!(want_status.len(), detections, "replay has a status per detection");
+    assert_eq!(got_status, want_status, "same codes and iteration counts per detection");
+    assert_eq!(want_refined.len(), FRAMES as usize * CLASSES.len(), "every known-class detection refined by replay");
+    assert_eq!(got_refined.keys().collect::<Vec<_>>(), want_refined.keys().collect::<Vec<_>>());
+    for (k, want) in &want_refined {
+        let got = &got_refined[k];
+        for (a, b) in got.iter().zip(want) {
+            assert!((a - b).abs() <= 1e-9, "{k:?}: node {got:?} vs replay {want:?}");
+        }
+    }
+}
