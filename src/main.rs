@@ -31,6 +31,9 @@ enum Command {
     Play(cli::play::Args),
     /// Record DDS topics into an MCAP bag.
     Record(cli::record::Args),
+    /// Measure the live node's latency and frame rate through DDS.
+    #[command(name = "bench-node")]
+    BenchNode(cli::bench_node::Args),
     /// Convert REAL275 (NOCS layout + CATRE initial poses) into a replayable bag.
     #[command(name = "convert-real275")]
     ConvertReal275(cli::convert_real275::Args),
@@ -56,6 +59,7 @@ fn main() -> anyhow::Result<()> {
         Command::Node(a) => cli::node::run(a),
         Command::Play(a) => cli::play::run(a),
         Command::Record(a) => cli::record::run(a),
+        Command::BenchNode(a) => cli::bench_node::run(a),
         Command::ConvertReal275(a) => cli::convert_real275::run(a),
         Command::Plot(a) => cli::plot::run(a),
     }

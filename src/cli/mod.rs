@@ -9,5 +9,6 @@ pub mod train;
 pub mod node;
 pub mod play;
 pub mod record;
+pub mod bench_node;
 pub mod convert_real275;
 pub mod plot;

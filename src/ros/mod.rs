@@ -7,6 +7,7 @@
 //! ROS layer never sees tensors.
 
 pub mod args;
+pub mod bench;
 pub mod context;
 pub mod engine;
 pub mod node;

@@ -1,0 +1,239 @@
+//! `georef bench-node`: end-to-end latency and sustainable frame rate through DDS.
+//!
+//! Starts `georef node` as a child process (its own DDS participant, as in a real
+//! system), publishes synthetic frames (N detections with segmented box clouds) and
+//! times publish → `/georef/refined` received:
+//! - latency: one frame in flight at a time (p50/p99 over `frames`);
+//! - sustainable rate: two frames in flight (policy `all`) for `duration`, so the
+//!   node is never idle and never overloaded; the rate is frames refined per second.
+
+use crate::geometry::Camera;
+use crate::msgs::builtin_interfaces::Time;
+use crate::msgs::geometry_msgs::{Point, Pose, PoseWithCovariance, Quaternion, Vector3};
+use crate::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray};
+use crate::msgs::pointcloud::encode_xyz;
+use crate::msgs::sensor_msgs::CameraInfo;
+use crate::msgs::std_msgs::Header;
+use crate::msgs::vision_msgs::{BoundingBox3D, Detection3D, Detection3DArray, ObjectHypothesis, ObjectHypothesisWithPose};
+use crate::msgs::RosMessage;
+use crate::ros::context::DdsEnv;
+use crate::ros::qos::QosChoice;
+use crate::ros::stats::percentile;
+use anyhow::Context as _;
+use rand::{Rng, SeedableRng};
+use ros2_client::{MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, Subscription};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// What to measure.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Weights for the node (`model_path`).
+    pub model: PathBuf,
+    /// Detections per frame.
+    pub detections: usize,
+    /// Observed points per detection cloud.
+    pub points: usize,
+    /// Frames timed one at a time.
+    pub frames: usize,
+    /// How long to run two frames in flight.
+    pub duration: Duration,
+    /// Refinement iterations.
+    pub iterations: usize,
+}
+
+/// The measurements.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchReport {
+    /// Latency, one frame in flight (ms).
+    pub latency_p50_ms: f64,
+    /// See `latency_p50_ms`.
+    pub latency_p99_ms: f64,
+    /// Frames per second refined with two in flight.
+    pub sustained_hz: f64,
+    /// Latency under that load (ms).
+    pub loaded_p50_ms: f64,
+    /// See `loaded_p50_ms`.
+    pub loaded_p99_ms: f64,
+}
+
+struct Rig {
+    node: Node,
+    info: Publisher<CameraInfo>,
+    clouds: Publisher<ObjectCloudArray>,
+    dets: Publisher<Detection3DArray>,
+    refined: Subscription<Detection3DArray>,
+    _context: ros2_client::Context,
+}
+
+fn topic<M: RosMessage>(node: &Node, name: &str) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
+    let d = M::DEFINITION;
+    let n = Name::parse(name).map_err(|e| anyhow::anyhow!("{name}: {e:?}"))?;
+    Ok(node.create_topic(&n, MessageTypeName::new(d.package, d.name), &QosChoice::Reliable.profile(50))?)
+}
+
+impl Rig {
+    fn new() -> anyhow::Result<Rig> {
+        let context = DdsEnv::from_env()?.context()?;
+        let mut node = context.new_node(
+            NodeName::new("/", "georef_bench").map_err(|e| anyhow::anyhow!("{e:?}"))?,
+            NodeOptions::new().enable_rosout(false),
+        )?;
+        let info = node.create_publisher(&topic::<CameraInfo>(&node, "/camera/camera_info")?, None)?;
+        let clouds = node.create_publisher(&topic::<ObjectCloudArray>(&node, "/georef/object_clouds")?, None)?;
+        let dets = node.create_publisher(&topic::<Detection3DArray>(&node, "/georef/detections")?, None)?;
+        let refined = node.create_subscription(&topic::<Detection3DArray>(&node, "/georef/refined")?, None)?;
+        let spinner = node.spinner()?;
+        std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
+        Ok(Rig { node, info, clouds, dets, refined, _context: context })
+    }
+
+    fn matched(&self) -> bool {
+        let n = &self.node;
+        self.info.get_subscription_count(n) > 0
+            && self.clouds.get_subscription_count(n) > 0
+            && self.dets.get_subscription_count(n) > 0
+            && self.refined.get_publisher_count(n) > 0
+    }
+}
+
+/// A frame of `n` detections (all six categories in turn), clouds on the box faces.
+fn frame(stamp: Time, n: usize, points: usize, rng: &mut rand_chacha::ChaCha8Rng) -> (ObjectCloudArray, Detection3DArray) {
+    const CLASSES: [&str; 6] = ["bottle", "bowl", "camera", "can", "laptop", "mug"];
+    let h = Header { stamp, frame_id: "camera".into() };
+    let mut clouds = Vec::with_capacity(n);
+    let mut dets = Vec::with_capacity(n);
+    for i in 0..n {
+        let c = [0.12 * i as f64 - 0.3, rng.random_range(-0.1..0.1), rng.random_range(0.5..0.9)];
+        let s = [rng.random_range(0.06..0.2), rng.random_range(0.06..0.2), rng.random_range(0.06..0.2)];
+        let pts: Vec<nalgebra::Point3<f32>> = (0..points)
+            .map(|_| {
+                let mut p = [0.0; 3];
+                for a in 0..3 {
+                    p[a] = rng.random_range(-0.5..0.5) * s[a];
+                }
+                let axis = rng.random_range(0..3);
+                p[axis] = if rng.random_bool(0.5) { 0.5 } else { -0.5 } * s[axis];
+                nalgebra::Point3::new((c[0] + p[0]) as f32, (c[1] + p[1]) as f32, (c[2] + p[2]) as f32)
+            })
+            .collect();
+        let id = format!("{}.{}/{i}", stamp.sec, stamp.nanosec);
+        let pose = Pose { position: Point { x: c[0], y: c[1], z: c[2] }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } };
+        dets.push(Detection3D {
+            header: h.clone(),
+            results: vec![ObjectHypothesisWithPose {
+                hypothesis: ObjectHypothesis { class_id: CLASSES[i % 6].into(), score: 0.9 },
+                pose: PoseWithCovariance { pose, ..PoseWithCovariance::default() },
+            }],
+            bbox: BoundingBox3D { center: pose, size: Vector3 { x: s[0], y: s[1], z: s[2] } },
+            id: id.clone(),
+        });
+        clouds.push(ObjectCloud { id, cloud: encode_xyz(h.clone(), &pts) });
+    }
+    (ObjectCloudArray { header: h.clone(), clouds }, Detection3DArray { header: h, detections: dets })
+}
+
+struct ChildGuard(Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status();
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(2) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Runs the benchmark.
+pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
+    anyhow::ensure!(opts.detections >= 1 && opts.frames >= 2 && opts.points >= 1, "need at least 1 detection, 1 point and 2 frames");
+    let exe = std::env::current_exe().context("locating the georef binary")?;
+    let child = Command::new(exe)
+        .args(["node", "--ros-args", "-p"])
+        .arg(format!("model_path:={}", opts.model.display()))
+        .args(["-p", "frame_policy:=all", "-p", "queue_depth:=2", "-p"])
+        .arg(format!("iterations:={}", opts.iterations))
+        .args(["-p", &format!("max_batch:={}", opts.detections.max(1))])
+        .env("RUST_LOG", "warn,rustdds=error,ros2_client=error")
+        .stdout(Stdio::null())
+        .spawn()
+        .context("starting georef node")?;
+    let mut child = ChildGuard(child);
+    let rig = Rig::new()?;
+    let start = Instant::now();
+    while !rig.matched() {
+        if let Ok(Some(status)) = child.0.try_wait() {
+            anyhow::bail!("the node exited ({status}) before matching");
+        }
+        anyhow::ensure!(start.elapsed() < Duration::from_secs(60), "the node did not match within 60 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    rig.info.publish(CameraInfo::from_camera(Header { stamp: Time { sec: 1, nanosec: 0 }, frame_id: "camera".into() }, &Camera::REAL275))?;
+    std::thread::sleep(Duration::from_millis(200));
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let mut next_stamp = 10u64 * 1_000_000_000;
+    let mut sent: HashMap<u64, Instant> = HashMap::new();
+    let mut send = |rig: &Rig, sent: &mut HashMap<u64, Instant>, rng: &mut rand_chacha::ChaCha8Rng| -> anyhow::Result<()> {
+        next_stamp += 1_000_000;
+        let stamp = Time::from_nanos(next_stamp);
+        let (c, d) = frame(stamp, opts.detections, opts.points, rng);
+        sent.insert(next_stamp, Instant::now());
+        rig.clouds.publish(c)?;
+        rig.dets.publish(d)?;
+        Ok(())
+    };
+    let receive = |rig: &Rig, sent: &mut HashMap<u64, Instant>, limit: Duration| -> anyhow::Result<Option<f64>> {
+        let start = Instant::now();
+        while start.elapsed() < limit {
+            if let Ok(Some((r, _))) = rig.refined.take() {
+                if let Some(t) = sent.remove(&r.header.stamp.as_nanos()) {
+                    return Ok(Some(t.elapsed().as_secs_f64() * 1e3));
+                }
+            } else {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        }
+        Ok(None)
+    };
+
+    // Warm-up, then one frame in flight.
+    for _ in 0..2 {
+        send(&rig, &mut sent, &mut rng)?;
+        receive(&rig, &mut sent, Duration::from_secs(30))?.context("no refined frame within 30 s (warm-up)")?;
+    }
+    let mut lat = Vec::with_capacity(opts.frames);
+    for _ in 0..opts.frames {
+        send(&rig, &mut sent, &mut rng)?;
+        lat.push(receive(&rig, &mut sent, Duration::from_secs(30))?.context("a frame got no refined output within 30 s")?);
+    }
+
+    // Two in flight for `duration`.
+    let mut loaded = Vec::new();
+    let t0 = Instant::now();
+    send(&rig, &mut sent, &mut rng)?;
+    send(&rig, &mut sent, &mut rng)?;
+    while t0.elapsed() < opts.duration {
+        let l = receive(&rig, &mut sent, Duration::from_secs(30))?.context("no refined output within 30 s under load")?;
+        loaded.push(l);
+        send(&rig, &mut sent, &mut rng)?;
+    }
+    let elapsed = t0.elapsed().as_secs_f64();
+    drop(child);
+    Ok(BenchReport {
+        latency_p50_ms: percentile(&lat, 0.5),
+        latency_p99_ms: percentile(&lat, 0.99),
+        sustained_hz: loaded.len() as f64 / elapsed,
+        loaded_p50_ms: percentile(&loaded, 0.5),
+        loaded_p99_ms: percentile(&loaded, 0.99),
+    })
+}
