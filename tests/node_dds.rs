@@ -13,12 +13,16 @@ use support::*;
 const MEAN_MUG: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/nocs_models/mean_shapes/mug.ply");
 
 fn start_node(dir: &std::path::Path, extra: &[&str]) -> (ChildGuard, std::path::PathBuf) {
+    start_node_env(dir, extra, &[])
+}
+
+fn start_node_env(dir: &std::path::Path, extra: &[&str], env: &[(&str, &str)]) -> (ChildGuard, std::path::PathBuf) {
     let model = random_model(dir);
     let log = dir.join("node.log");
     let model_arg = format!("model_path:={}", model.display());
     let mut args = vec!["node", "--params", "config/georef.yaml", "--ros-args", "-p", model_arg.as_str()];
     args.extend_from_slice(extra);
-    let child = ChildGuard::georef(&args, &log);
+    let child = ChildGuard::georef_env(&args, env, &log);
     assert!(wait_for_log(&log, "inputs /camera/camera_info", Duration::from_secs(30)), "node did not start:\n{}", std::fs::read_to_string(&log).unwrap_or_default());
     (child, log)
 }
@@ -156,4 +160,30 @@ fn bad_input_and_overload_give_statuses_and_the_node_keeps_running() {
     let (code, took) = node.signal_and_wait("INT", Duration::from_secs(5));
     assert_eq!(code, Some(0), "{}", std::fs::read_to_string(&log).unwrap());
     assert!(took < Duration::from_secs(1), "exit took {took:?}");
+}
+
+#[test]
+fn domain_id_and_localhost_discovery_range_are_honoured() {
+    if !enter_netns("domain_id_and_localhost_discovery_range_are_honoured") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let env = [("ROS_DOMAIN_ID", "7"), ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")];
+    let (mut node, log) = start_node_env(dir.path(), &[], &env);
+    assert!(std::fs::read_to_string(&log).unwrap().contains("on domain 7 (Localhost)"));
+    // This process runs alone in its namespace (see enter_netns), so the variables can be set here.
+    std::env::remove_var("ROS_DOMAIN_ID");
+    let other_domain = Rig::new();
+    assert!(!other_domain.wait_matched(Duration::from_secs(3)), "a domain 0 participant matched the domain 7 node");
+    drop(other_domain);
+    for (k, v) in env {
+        std::env::set_var(k, v);
+    }
+    let rig = Rig::new();
+    assert!(rig.wait_matched(Duration::from_secs(20)), "no match on domain 7:\n{}", std::fs::read_to_string(&log).unwrap());
+    let f = good_frame(1, "d7", 1);
+    rig.send(&f);
+    assert_eq!(rig.statuses_for(&ids(&f), Duration::from_secs(20)).values().filter(|s| s.code == 0).count(), 1);
+    let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
+    assert_eq!(code, Some(0));
 }

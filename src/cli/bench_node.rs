@@ -52,5 +52,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "sustained (2 in flight, {:.0} s): {:.2} frames/s, latency p50 {:.1} ms, p99 {:.1} ms",
         args.duration, r.sustained_hz, r.loaded_p50_ms, r.loaded_p99_ms
     );
+    println!("node resident memory: {} KiB at the start of the loaded phase, {} KiB at its end", r.rss_kib.0, r.rss_kib.1);
     Ok(())
 }

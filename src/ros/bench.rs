@@ -57,6 +57,17 @@ pub struct BenchReport {
     pub loaded_p50_ms: f64,
     /// See `loaded_p50_ms`.
     pub loaded_p99_ms: f64,
+    /// The node's resident memory when the loaded phase began and when it ended (KiB),
+    /// to show it stays flat.
+    pub rss_kib: (u64, u64),
+}
+
+/// VmRSS of a process, from /proc (0 when unavailable).
+fn rss_kib(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmRSS:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()))
+        .unwrap_or(0)
 }
 
 struct Rig {
@@ -219,6 +230,8 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
 
     // Two in flight for `duration`.
     let mut loaded = Vec::new();
+    let pid = child.0.id();
+    let rss_start = rss_kib(pid);
     let t0 = Instant::now();
     send(&rig, &mut sent, &mut rng)?;
     send(&rig, &mut sent, &mut rng)?;
@@ -228,6 +241,7 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         send(&rig, &mut sent, &mut rng)?;
     }
     let elapsed = t0.elapsed().as_secs_f64();
+    let rss_end = rss_kib(pid);
     drop(child);
     Ok(BenchReport {
         latency_p50_ms: percentile(&lat, 0.5),
@@ -235,5 +249,6 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         sustained_hz: loaded.len() as f64 / elapsed,
         loaded_p50_ms: percentile(&loaded, 0.5),
         loaded_p99_ms: percentile(&loaded, 0.99),
+        rss_kib: (rss_start, rss_end),
     })
 }

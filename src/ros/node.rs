@@ -469,6 +469,53 @@ mod tests {
         assert_eq!(t.diagnostics, "/diagnostics");
     }
 
+    fn frame(codes: &[StatusCode], detections: usize) -> Frame {
+        let det = crate::refine::Detection {
+            id: "d".into(),
+            class: "mug".into(),
+            initial: crate::geometry::PoseEstimate {
+                rotation: nalgebra::Matrix3::identity(),
+                translation: nalgebra::Vector3::new(0.0, 0.0, 1.0),
+                size: nalgebra::Vector3::new(0.1, 0.1, 0.1),
+            },
+            points: vec![],
+        };
+        Frame {
+            header: Header::default(),
+            camera: None,
+            detections: vec![det; detections],
+            scores: vec![1.0; detections],
+            failures: codes
+                .iter()
+                .map(|c| crate::frame::Failure { id: "x".into(), class: String::new(), code: *c, reason: "r".into() })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn paired_frames_are_told_from_the_remains_of_incomplete_ones() {
+        assert!(is_paired(&frame(&[], 2)));
+        assert!(is_paired(&frame(&[], 0)), "an empty but complete frame still gets its (empty) outputs");
+        assert!(is_paired(&frame(&[StatusCode::NoCloud], 0)));
+        assert!(is_paired(&frame(&[StatusCode::Timeout], 1)));
+        assert!(!is_paired(&frame(&[StatusCode::Timeout, StatusCode::Timeout], 0)));
+    }
+
+    #[test]
+    fn arrivals_bound_expiry_and_stay_small() {
+        let t0 = Instant::now();
+        let mut a = Arrivals::default();
+        a.note(Time { sec: 1, nanosec: 0 }, t0);
+        a.note(Time { sec: 2, nanosec: 0 }, t0 + Duration::from_millis(400));
+        a.note(Time { sec: 1, nanosec: 0 }, t0 + Duration::from_millis(450)); // the first arrival counts
+        let now = t0 + Duration::from_millis(500);
+        assert_eq!(a.expiry_bound(now, Duration::from_millis(200)), Some(Time { sec: 1, nanosec: 1 }));
+        assert_eq!(a.0.len(), 1);
+        assert_eq!(a.expiry_bound(now, Duration::from_millis(200)), None);
+        assert_eq!(a.take(&Time { sec: 2, nanosec: 0 }, now), t0 + Duration::from_millis(400));
+        assert!(a.0.is_empty());
+    }
+
     #[test]
     fn parameters_layer_file_then_overrides() {
         let dir = tempfile::tempdir().unwrap();

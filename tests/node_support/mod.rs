@@ -40,9 +40,15 @@ pub struct ChildGuard(pub Option<Child>);
 impl ChildGuard {
     /// Starts `georef <args>` with stderr captured in `log`.
     pub fn georef(args: &[&str], log: &Path) -> ChildGuard {
+        Self::georef_env(args, &[], log)
+    }
+
+    /// Like [`ChildGuard::georef`] with extra environment variables.
+    pub fn georef_env(args: &[&str], env: &[(&str, &str)], log: &Path) -> ChildGuard {
         let err = std::fs::File::create(log).expect("log file");
         let child = Command::new(georef_bin())
             .args(args)
+            .envs(env.iter().copied())
             .current_dir(root())
             .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
             .stdout(Stdio::null())
