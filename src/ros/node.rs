@@ -253,7 +253,8 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     }
     param_task.abort();
     diag_task.abort();
-    spinner_task.abort();
+    // Dropping the node (at return) stops the spinner task itself.
+    drop(spinner_task);
     Ok(())
 }
 
@@ -394,6 +395,14 @@ fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &Sha
             }
         }
         let out = frame_outputs(&p.frame, &results, started.elapsed());
+        tracing::debug!(
+            "frame {}.{:09}: {} refined, {} statuses in {:.1} ms",
+            p.frame.header.stamp.sec,
+            p.frame.header.stamp.nanosec,
+            out.refined.detections.len(),
+            out.statuses.len(),
+            started.elapsed().as_secs_f64() * 1e3
+        );
         if let Err(e) = outputs.refined.publish(out.refined) {
             tracing::warn!("cannot publish refined detections: {e:?}");
         }
@@ -458,6 +467,53 @@ mod tests {
         assert_eq!(t.camera_info, "/robot/camera/camera_info");
         assert_eq!(t.detections, "/det");
         assert_eq!(t.diagnostics, "/diagnostics");
+    }
+
+    fn frame(codes: &[StatusCode], detections: usize) -> Frame {
+        let det = crate::refine::Detection {
+            id: "d".into(),
+            class: "mug".into(),
+            initial: crate::geometry::PoseEstimate {
+                rotation: nalgebra::Matrix3::identity(),
+                translation: nalgebra::Vector3::new(0.0, 0.0, 1.0),
+                size: nalgebra::Vector3::new(0.1, 0.1, 0.1),
+            },
+            points: vec![],
+        };
+        Frame {
+            header: Header::default(),
+            camera: None,
+            detections: vec![det; detections],
+            scores: vec![1.0; detections],
+            failures: codes
+                .iter()
+                .map(|c| crate::frame::Failure { id: "x".into(), class: String::new(), code: *c, reason: "r".into() })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn paired_frames_are_told_from_the_remains_of_incomplete_ones() {
+        assert!(is_paired(&frame(&[], 2)));
+        assert!(is_paired(&frame(&[], 0)), "an empty but complete frame still gets its (empty) outputs");
+        assert!(is_paired(&frame(&[StatusCode::NoCloud], 0)));
+        assert!(is_paired(&frame(&[StatusCode::Timeout], 1)));
+        assert!(!is_paired(&frame(&[StatusCode::Timeout, StatusCode::Timeout], 0)));
+    }
+
+    #[test]
+    fn arrivals_bound_expiry_and_stay_small() {
+        let t0 = Instant::now();
+        let mut a = Arrivals::default();
+        a.note(Time { sec: 1, nanosec: 0 }, t0);
+        a.note(Time { sec: 2, nanosec: 0 }, t0 + Duration::from_millis(400));
+        a.note(Time { sec: 1, nanosec: 0 }, t0 + Duration::from_millis(450)); // the first arrival counts
+        let now = t0 + Duration::from_millis(500);
+        assert_eq!(a.expiry_bound(now, Duration::from_millis(200)), Some(Time { sec: 1, nanosec: 1 }));
+        assert_eq!(a.0.len(), 1);
+        assert_eq!(a.expiry_bound(now, Duration::from_millis(200)), None);
+        assert_eq!(a.take(&Time { sec: 2, nanosec: 0 }, now), t0 + Duration::from_millis(400));
+        assert!(a.0.is_empty());
     }
 
     #[test]
