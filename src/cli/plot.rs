@@ -1,8 +1,12 @@
 //! `georef plot`: the pictures of the training work — metrics over refinement
 //! iterations, training/held-out loss curves, and detections before/after.
 
+use super::replay::RefinerArgs;
 use anyhow::{bail, Context};
 use georef::eval::{Metrics, METRIC_NAMES};
+use georef::geometry::{Camera, PoseEstimate};
+use georef::refine::{Detection, RefineOptions};
+use georef::synth::{Frame, ModelLibrary, SceneConfig, SceneGenerator, Split};
 use georef::train::log::{self, LogRecord};
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -27,6 +31,33 @@ enum What {
         /// Metrics of the ICP baseline, drawn as dashed reference lines.
         #[arg(long)]
         icp: Option<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Detections before and after refinement: the 3D boxes (initial red, refined
+    /// green, ground truth blue) projected over the rendered depth image of synthetic
+    /// frames, regenerated from the scene generator (same split and seed as a bag made
+    /// by `georef synth` with default noise).
+    Detections {
+        /// Split of the frames.
+        #[arg(long, default_value = "test")]
+        split: Split,
+        /// Scene seed (the bag's `georef synth --seed`).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Frame indices to draw (up to 4, tiled 2 × 2).
+        #[arg(long, num_args = 1..=4, default_values_t = [0u64, 1, 2, 3])]
+        frames: Vec<u64>,
+        /// Refinement iterations.
+        #[arg(long, default_value_t = 4)]
+        iterations: usize,
+        /// The REAL275 object models.
+        #[arg(long, default_value_os_t = ModelLibrary::default_dir())]
+        models: PathBuf,
+        /// The refiner.
+        #[command(flatten)]
+        refiner: RefinerArgs,
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
@@ -56,6 +87,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             let icp = icp.as_deref().map(read).transpose()?;
             plot_metrics(&stages, icp.as_ref(), &out)?;
+        }
+        What::Detections { split, seed, frames, iterations, models, refiner, out } => {
+            let library = ModelLibrary::load(&models).with_context(|| format!("loading {}", models.display()))?;
+            let generator = SceneGenerator::new(&library, SceneConfig { split, seed, ..SceneConfig::default() })?;
+            let refiner = refiner.build()?;
+            let options = RefineOptions { iterations, seed: 0 };
+            let mut panels = Vec::new();
+            for &i in &frames {
+                let frame = generator.frame(i);
+                let dets: Vec<Detection> = frame
+                    .objects
+                    .iter()
+                    .enumerate()
+                    .map(|(k, o)| Detection {
+                        id: format!("{i}-{k}"),
+                        class: o.category.name().to_string(),
+                        initial: o.initial,
+                        points: o.points.clone(),
+                    })
+                    .collect();
+                let refined: Vec<Option<PoseEstimate>> = refiner
+                    .refine_batch(&frame.camera, &dets, &options)
+                    .into_iter()
+                    .map(|r| r.ok().and_then(|r| r.trajectory.last().copied()))
+                    .collect();
+                panels.push((frame, refined));
+            }
+            plot_detections(&panels, refiner.name(), &out)?;
         }
         What::Losses { log: path, out } => {
             let records = log::read(&path).with_context(|| format!("reading {}", path.display()))?;
@@ -196,6 +255,69 @@ fn plot_losses(records: &[LogRecord], out: &Path) -> anyhow::Result<()> {
     c2.configure_mesh().x_desc("iteration").y_desc("%").draw()?;
     c2.draw_series(LineSeries::new(acc.clone(), palette(2).stroke_width(2)))?;
     c2.draw_series(acc.iter().map(|&p| Circle::new(p, 3, palette(2).filled())))?;
+    root.present()?;
+    Ok(())
+}
+
+/// The 12 edges of a box by corner index (bit i of the index: sign of axis i).
+const BOX_EDGES: [(usize, usize); 12] =
+    [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)];
+
+/// The image position of a camera-frame point, if it is in front of the camera.
+fn project(c: &Camera, p: &nalgebra::Point3<f64>) -> Option<(i32, i32)> {
+    (p.z > 1e-3).then(|| ((c.fx * p.x / p.z + c.cx).round() as i32, (c.fy * p.y / p.z + c.cy).round() as i32))
+}
+
+/// Frames tiled 2 × 2: depth in grey (near bright), boxes on top.
+fn plot_detections(panels: &[(Frame, Vec<Option<PoseEstimate>>)], method: &str, out: &Path) -> anyhow::Result<()> {
+    if panels.is_empty() {
+        bail!("no frames to draw");
+    }
+    let (w, h) = (panels[0].0.camera.width, panels[0].0.camera.height);
+    let cols = panels.len().min(2) as u32;
+    let rows = panels.len().div_ceil(2) as u32;
+    let root = BitMapBackend::new(out, (w * cols, h * rows + 30)).into_drawing_area();
+    root.fill(&BLACK)?;
+    let (legend, body) = root.split_vertically(30);
+    legend.draw(&Text::new(
+        format!("red: initial   green: {method} after refinement   blue: ground truth"),
+        (10, 6),
+        ("sans-serif", 18).into_font().color(&WHITE),
+    ))?;
+    for (k, (frame, refined)) in panels.iter().enumerate() {
+        let (ox, oy) = ((k as u32 % 2 * w) as i32, (k as u32 / 2 * h) as i32);
+        let cam = &frame.camera;
+        let finite: Vec<f32> = frame.depth.iter().copied().filter(|d| d.is_finite()).collect();
+        let near = finite.iter().copied().fold(f32::INFINITY, f32::min);
+        let far = finite.iter().copied().fold(0.0f32, f32::max).max(near + 1e-3);
+        for (i, d) in frame.depth.iter().enumerate() {
+            if d.is_finite() {
+                let g = (235.0 - 200.0 * (d - near) / (far - near)).clamp(0.0, 255.0) as u8;
+                body.draw_pixel((ox + (i as u32 % w) as i32, oy + (i as u32 / w) as i32), &RGBColor(g, g, g))?;
+            }
+        }
+        let draw_box = |pose: &PoseEstimate, color: RGBColor| -> anyhow::Result<()> {
+            let corners = pose.box_corners();
+            for (a, b) in BOX_EDGES {
+                if let (Some(p), Some(q)) = (project(cam, &corners[a]), project(cam, &corners[b])) {
+                    body.draw(&PathElement::new(vec![(ox + p.0, oy + p.1), (ox + q.0, oy + q.1)], color.stroke_width(2)))?;
+                }
+            }
+            Ok(())
+        };
+        for (o, r) in frame.objects.iter().zip(refined) {
+            draw_box(&o.gt, RGBColor(60, 120, 255))?;
+            draw_box(&o.initial, RGBColor(230, 40, 40))?;
+            if let Some(r) = r {
+                draw_box(r, RGBColor(40, 220, 60))?;
+            }
+        }
+        body.draw(&Text::new(
+            format!("frame {}", frame.index),
+            (ox + 8, oy + 8),
+            ("sans-serif", 16).into_font().color(&YELLOW),
+        ))?;
+    }
     root.present()?;
     Ok(())
 }
