@@ -1,7 +1,8 @@
 //! `georef plot`: the pictures of the training work — metrics over refinement
 //! iterations, training/held-out loss curves, and detections before/after.
 
-use super::replay::RefinerArgs;
+use super::replay::{Method, RefinerArgs};
+use georef::replay::{replay, ReplayOptions};
 use anyhow::{bail, Context};
 use georef::eval::{Metrics, METRIC_NAMES};
 use georef::geometry::{Camera, PoseEstimate};
@@ -20,20 +21,31 @@ pub struct Args {
 
 #[derive(clap::Subcommand)]
 enum What {
-    /// Metrics after each refinement iteration (JSON files of `georef eval --json`).
+    /// Metrics after each refinement iteration: replays a bag with GeoReF (and ICP for
+    /// the reference lines), draws the plot and writes the numbers as JSON and as
+    /// Markdown tables.
     Metrics {
-        /// Metrics of the initial poses.
+        /// The benchmark bag (with ground truth).
         #[arg(long)]
-        initial: PathBuf,
-        /// Metrics after iterations 1, 2, … in order.
-        #[arg(long, num_args = 1.., required = true)]
-        iterations: Vec<PathBuf>,
-        /// Metrics of the ICP baseline, drawn as dashed reference lines.
+        bag: PathBuf,
+        /// Refinement iterations of GeoReF.
+        #[arg(long, default_value_t = 4)]
+        iterations: usize,
+        /// The GeoReF refiner (ICP is run with the same priors).
+        #[command(flatten)]
+        refiner: RefinerArgs,
+        /// Skip the ICP baseline.
         #[arg(long)]
-        icp: Option<PathBuf>,
+        no_icp: bool,
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
+        /// Also write every row (initial, iterations, ICP) as JSON here.
+        #[arg(long)]
+        json_out: Option<PathBuf>,
+        /// Also write Markdown tables (mean per stage; per category) here.
+        #[arg(long)]
+        markdown_out: Option<PathBuf>,
     },
     /// Detections before and after refinement: the 3D boxes (initial red, refined
     /// green, ground truth blue) projected over the rendered depth image of synthetic
@@ -76,17 +88,42 @@ enum What {
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.what {
-        What::Metrics { initial, iterations, icp, out } => {
-            let read = |p: &Path| -> anyhow::Result<Metrics> {
-                let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-                serde_json::from_str(&text).with_context(|| format!("{} is not a metrics JSON file", p.display()))
+        What::Metrics { bag, iterations, refiner, no_icp, out, json_out, markdown_out } => {
+            let rows = |r: &RefinerArgs, iterations: usize| -> anyhow::Result<Vec<(String, Metrics)>> {
+                let refiner = r.build()?;
+                // Only the metrics are wanted; the output bag is scratch.
+                let tmp = std::env::temp_dir().join(format!("georef-plot-{}-{}.mcap", std::process::id(), refiner.name()));
+                let options = ReplayOptions { refine: RefineOptions { iterations, seed: 0 }, ..ReplayOptions::default() };
+                let summary = replay(&bag, &tmp, refiner.as_ref(), &options, &mut |_, _| {});
+                let _ = std::fs::remove_file(&tmp);
+                let summary = summary.with_context(|| format!("replaying {} with {}", bag.display(), refiner.name()))?;
+                summary.metrics.with_context(|| format!("{} has no ground truth", bag.display()))
             };
-            let mut stages = vec![read(&initial)?];
-            for p in &iterations {
-                stages.push(read(p)?);
+            let stages = rows(&refiner, iterations)?;
+            let icp = if no_icp {
+                None
+            } else {
+                let icp_args = RefinerArgs { method: Method::Icp, ..refiner.clone() };
+                rows(&icp_args, 1)?.pop().map(|(_, m)| m)
+            };
+            let metrics: Vec<Metrics> = stages.iter().map(|(_, m)| m.clone()).collect();
+            plot_metrics(&metrics, icp.as_ref(), &out)?;
+            let mut labelled: Vec<(String, Metrics)> = vec![("initial".into(), metrics[0].clone())];
+            if let Some(icp) = &icp {
+                labelled.push(("ICP".into(), icp.clone()));
             }
-            let icp = icp.as_deref().map(read).transpose()?;
-            plot_metrics(&stages, icp.as_ref(), &out)?;
+            for (k, m) in metrics.iter().enumerate().skip(1) {
+                labelled.push((format!("GeoReF it. {k}"), m.clone()));
+            }
+            if let Some(path) = json_out {
+                let obj: serde_json::Map<String, serde_json::Value> =
+                    labelled.iter().map(|(l, m)| Ok((l.clone(), serde_json::to_value(m)?))).collect::<anyhow::Result<_>>()?;
+                std::fs::write(&path, serde_json::to_string_pretty(&obj)? + "\n")
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            if let Some(path) = markdown_out {
+                std::fs::write(&path, markdown_tables(&labelled)).with_context(|| format!("writing {}", path.display()))?;
+            }
         }
         What::Detections { split, seed, frames, iterations, models, refiner, out } => {
             let library = ModelLibrary::load(&models).with_context(|| format!("loading {}", models.display()))?;
@@ -320,4 +357,31 @@ fn plot_detections(panels: &[(Frame, Vec<Option<PoseEstimate>>)], method: &str, 
     }
     root.present()?;
     Ok(())
+}
+
+/// Markdown: the mean of every stage, then one table per category.
+fn markdown_tables(rows: &[(String, Metrics)]) -> String {
+    use std::fmt::Write;
+    let head = |s: &mut String, first: &str| {
+        let _ = writeln!(s, "| {first} | IoU25 | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm | 10°10cm | 5° | 10° | 2cm | 5cm |");
+        let _ = writeln!(s, "|---|{}", "---:|".repeat(12));
+    };
+    let line = |s: &mut String, label: &str, v: [f64; 12]| {
+        let cells: Vec<String> = v.iter().map(|x| format!("{x:.1}")).collect();
+        let _ = writeln!(s, "| {label} | {} |", cells.join(" | "));
+    };
+    let mut s = String::new();
+    let _ = writeln!(s, "Mean over the six categories (mAP, %):\n");
+    head(&mut s, "method");
+    for (l, m) in rows {
+        line(&mut s, l, m.mean.values());
+    }
+    for c in georef::geometry::Category::ALL {
+        let _ = writeln!(s, "\n{c}:\n");
+        head(&mut s, "method");
+        for (l, m) in rows {
+            line(&mut s, l, m.per_class.get(&c).copied().unwrap_or_default().values());
+        }
+    }
+    s
 }

@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 
 /// The weights file of a checkpoint directory.
 pub const WEIGHTS: &str = "model.safetensors";
-/// The model config file.
-pub const MODEL_CONFIG: &str = "config.json";
+/// The model config file (`<weights stem>.json`, where `georef replay --model` looks).
+pub const MODEL_CONFIG: &str = "model.json";
 /// The optimiser state file.
 pub const OPTIMIZER: &str = "optimizer.safetensors";
 /// The run state file.
