@@ -6,6 +6,7 @@ use candle_nn::VarMap;
 use criterion::{criterion_group, criterion_main, Criterion};
 use georef::model::{Config, GeoRef};
 use std::path::PathBuf;
+use std::time::Duration;
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures/georef_parity")).join(name)
@@ -25,6 +26,20 @@ fn inputs(batch: usize, n: usize) -> (Tensor, Tensor, Tensor) {
     (obs, prior, s)
 }
 
+/// CPU time consumed so far by all threads of this process, from
+/// `/proc/self/task/*/schedstat` (nanoseconds on CPU; Linux only).
+fn process_cpu_time() -> Duration {
+    let mut ns = 0u64;
+    if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
+        for t in tasks.flatten() {
+            if let Ok(s) = std::fs::read_to_string(t.path().join("schedstat")) {
+                ns += s.split_whitespace().next().and_then(|v| v.parse().ok()).unwrap_or(0);
+            }
+        }
+    }
+    Duration::from_nanos(ns)
+}
+
 fn bench(c: &mut Criterion) {
     let paper = GeoRef::load(&Config::paper(), &fixture("weights.safetensors"), &Device::Cpu).unwrap();
     let varmap = VarMap::new();
@@ -38,6 +53,25 @@ fn bench(c: &mut Criterion) {
                 b.iter(|| net.forward(&obs, &prior, &size).unwrap())
             });
         }
+    }
+    group.finish();
+
+    // The same forwards measured in CPU time summed over all threads: on a machine whose
+    // cores are shared with other work this is the stable figure (an idle 2-core machine
+    // runs a forward in at least half of it).
+    let mut group = c.benchmark_group("forward_cpu_time");
+    group.sample_size(10);
+    for (name, net) in [("paper", &paper), ("compact", &compact)] {
+        let (obs, prior, size) = inputs(1, net.config().num_points());
+        group.bench_function(format!("{name}/b1"), |b| {
+            b.iter_custom(|iters| {
+                let start = process_cpu_time();
+                for _ in 0..iters {
+                    net.forward(&obs, &prior, &size).unwrap();
+                }
+                process_cpu_time() - start
+            })
+        });
     }
     group.finish();
 }

@@ -2,8 +2,8 @@
 //! (rows = points of all clouds stacked, columns = channels).
 //!
 //! The hot loops are written once and compiled twice: for the baseline target and, picked
-//! at run time, with AVX2 (no FMA contraction happens either way, so both give identical
-//! results).
+//! at run time, with AVX2 (and FMA in the HS-layer kernel, which rounds slightly
+//! differently from the baseline build, well below the network's f32 noise).
 
 use rayon::prelude::*;
 
@@ -165,22 +165,32 @@ pub fn hs_aggregate(g: Graph<'_>, dirs: &[f32], c: usize, s: usize, y: Option<&[
 #[inline]
 fn hs_row(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
         unsafe { hs_row_avx2(g, i, dirs, c, s, y, acc, out) };
         return;
     }
-    hs_row_generic(g, i, dirs, c, s, y, acc, out);
+    hs_row_generic::<false>(g, i, dirs, c, s, y, acc, out);
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn hs_row_avx2(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
-    hs_row_generic(g, i, dirs, c, s, y, acc, out)
+    hs_row_generic::<true>(g, i, dirs, c, s, y, acc, out)
+}
+
+/// `a·b + c`, fused where the caller was compiled with FMA (a libm call otherwise).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
 }
 
 #[inline(always)]
-fn hs_row_generic(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
+fn hs_row_generic<const FMA: bool>(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
     let sc = s * c;
     let base = (i / g.n) * g.n;
     let (d0, rest) = dirs.split_at(sc);
@@ -199,17 +209,17 @@ fn hs_row_generic(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: O
                 let sup = &y[jr * w + c..jr * w + w];
                 let it = acc.iter_mut().zip(sup).zip(d0.iter().zip(d1).zip(d2));
                 if jn == 0 {
-                    it.for_each(|((a, &sv), ((&a0, &a1), &a2))| *a = (dx * a0 + dy * a1 + dz * a2).max(0.0) * sv);
+                    it.for_each(|((a, &sv), ((&a0, &a1), &a2))| *a = madd::<FMA>(dz, a2, madd::<FMA>(dy, a1, dx * a0)).max(0.0) * sv);
                 } else {
-                    it.for_each(|((a, &sv), ((&a0, &a1), &a2))| *a = a.max((dx * a0 + dy * a1 + dz * a2).max(0.0) * sv));
+                    it.for_each(|((a, &sv), ((&a0, &a1), &a2))| *a = a.max(madd::<FMA>(dz, a2, madd::<FMA>(dy, a1, dx * a0)).max(0.0) * sv));
                 }
             }
             None => {
                 let it = acc.iter_mut().zip(d0.iter().zip(d1).zip(d2));
                 if jn == 0 {
-                    it.for_each(|(a, ((&a0, &a1), &a2))| *a = (dx * a0 + dy * a1 + dz * a2).max(0.0));
+                    it.for_each(|(a, ((&a0, &a1), &a2))| *a = madd::<FMA>(dz, a2, madd::<FMA>(dy, a1, dx * a0)).max(0.0));
                 } else {
-                    it.for_each(|(a, ((&a0, &a1), &a2))| *a = a.max((dx * a0 + dy * a1 + dz * a2).max(0.0)));
+                    it.for_each(|(a, ((&a0, &a1), &a2))| *a = a.max(madd::<FMA>(dz, a2, madd::<FMA>(dy, a1, dx * a0)).max(0.0)));
                 }
             }
         }
@@ -308,50 +318,52 @@ pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: 
 #[inline]
 fn gelu_affine_row(row: &mut [f32], affine: &[(f32, f32)]) {
     #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
         unsafe { gelu_affine_row_avx2(row, affine) };
         return;
     }
-    gelu_affine_row_generic(row, affine)
+    gelu_affine_row_generic::<false>(row, affine)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn gelu_affine_row_avx2(row: &mut [f32], affine: &[(f32, f32)]) {
-    gelu_affine_row_generic(row, affine)
+    gelu_affine_row_generic::<true>(row, affine)
 }
 
 #[inline(always)]
-fn gelu_affine_row_generic(row: &mut [f32], affine: &[(f32, f32)]) {
-    row.iter_mut().zip(affine).for_each(|(v, &(a, b))| *v = gelu(*v * a + b));
+fn gelu_affine_row_generic<const FMA: bool>(row: &mut [f32], affine: &[(f32, f32)]) {
+    row.iter_mut().zip(affine).for_each(|(v, &(a, b))| *v = gelu::<FMA>(madd::<FMA>(*v, a, b)));
 }
 
 /// GELU in its erf form (PyTorch's default): `0.5 x (1 + erf(x / √2))`.
 #[inline(always)]
-pub fn gelu(x: f32) -> f32 {
-    0.5 * x * (1.0 + erf(x * std::f32::consts::FRAC_1_SQRT_2))
+pub fn gelu<const FMA: bool>(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf::<FMA>(x * std::f32::consts::FRAC_1_SQRT_2))
 }
 
 /// erf to 1.5e-7 absolute (Abramowitz & Stegun 7.1.26), branch-free so it vectorises.
 #[inline(always)]
-pub fn erf(x: f32) -> f32 {
+pub fn erf<const FMA: bool>(x: f32) -> f32 {
+    let m = madd::<FMA>;
     let ax = x.abs();
-    let t = 1.0 / (1.0 + 0.327_591_1 * ax);
-    let poly = t * (0.254_829_6 + t * (-0.284_496_74 + t * (1.421_413_7 + t * (-1.453_152 + t * 1.061_405_4))));
-    let y = 1.0 - poly * exp_nonpositive(-ax * ax);
+    let t = 1.0 / m(0.327_591_1, ax, 1.0);
+    let poly = t * m(t, m(t, m(t, m(t, 1.061_405_4, -1.453_152), 1.421_413_7), -0.284_496_74), 0.254_829_6);
+    let y = 1.0 - poly * exp_nonpositive::<FMA>(-ax * ax);
     y.copysign(x)
 }
 
 /// `e^z` for z ≤ 0 to about 2 ulp, branch-free: z = n ln2 + r, e^r by its Taylor series.
 #[inline(always)]
-fn exp_nonpositive(z: f32) -> f32 {
+fn exp_nonpositive<const FMA: bool>(z: f32) -> f32 {
+    let m = madd::<FMA>;
     let z = z.max(-87.0);
     // Round to nearest by the 1.5·2^23 trick (no SSE4.1 rounding instruction needed).
     const MAGIC: f32 = 12_582_912.0;
-    let n = (z * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
-    let r = (z - n * 0.693_145_75) - n * 1.428_606_8e-6;
-    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    let n = m(z, std::f32::consts::LOG2_E, MAGIC) - MAGIC;
+    let r = m(-n, 1.428_606_8e-6, m(-n, 0.693_145_75, z));
+    let p = m(r, m(r, m(r, m(r, m(r, m(r, m(r, 1.0 / 5040.0, 1.0 / 720.0), 1.0 / 120.0), 1.0 / 24.0), 1.0 / 6.0), 0.5), 1.0), 1.0);
     let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
     p * scale
 }
@@ -367,10 +379,10 @@ mod tests {
         for i in -4000..=4000 {
             let x = i as f64 * 0.002;
             let e = candle_core::cpu::erf::erf_f64(x);
-            worst_erf = worst_erf.max((erf(x as f32) as f64 - e).abs());
+            worst_erf = worst_erf.max((erf::<false>(x as f32) as f64 - e).abs()).max((erf::<true>(x as f32) as f64 - e).abs());
             let z = (-((i as i32).abs() as f64) * 0.02) as f32;
             let ez = (z as f64).exp();
-            worst_exp = worst_exp.max(((exp_nonpositive(z) as f64 - ez) / ez).abs());
+            worst_exp = worst_exp.max(((exp_nonpositive::<false>(z) as f64 - ez) / ez).abs()).max(((exp_nonpositive::<true>(z) as f64 - ez) / ez).abs());
         }
         assert!(worst_erf < 6e-7, "erf error {worst_erf}");
         assert!(worst_exp < 1e-6, "exp error {worst_exp}");

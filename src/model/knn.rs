@@ -50,18 +50,34 @@ impl<'a> TopK<'a> {
 pub fn knn_points_cloud(x: &[f32], k: usize, out: &mut [u32]) {
     let n = x.len() / 3;
     debug_assert!(k < n && out.len() == n * k);
-    out.par_chunks_mut(k).enumerate().for_each(|(i, row)| {
-        let (xi, yi, zi) = (x[3 * i], x[3 * i + 1], x[3 * i + 2]);
-        let mut dist = [0f32; 64];
-        let mut top = TopK::new(&mut dist[..k], row);
-        for j in 0..n {
-            if j == i {
-                continue;
+    // Coordinates split by axis so that a row's distances vectorise.
+    let axis = |a: usize| -> Vec<f32> { (0..n).map(|j| x[3 * j + a]).collect() };
+    let (xs, ys, zs) = (axis(0), axis(1), axis(2));
+    out.par_chunks_mut(k * 16).enumerate().for_each(|(blk, rows)| {
+        let mut row_dist = vec![0f32; n];
+        for (r, row) in rows.chunks_mut(k).enumerate() {
+            let i = blk * 16 + r;
+            let (xi, yi, zi) = (xs[i], ys[i], zs[i]);
+            for (((d, &px), &py), &pz) in row_dist.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
+                let (dx, dy, dz) = (px - xi, py - yi, pz - zi);
+                *d = dx * dx + dy * dy + dz * dz;
             }
-            let (dx, dy, dz) = (x[3 * j] - xi, x[3 * j + 1] - yi, x[3 * j + 2] - zi);
-            top.push(dx * dx + dy * dy + dz * dz, j as u32);
+            select_k(&row_dist, i, row);
         }
     });
+}
+
+/// The `out.len()` smallest entries of `dist` other than `dist[skip]`, ascending, ties to
+/// the lower index.
+fn select_k(dist: &[f32], skip: usize, out: &mut [u32]) {
+    let k = out.len();
+    let mut best = [0f32; 64 + RERANK];
+    let mut top = TopK::new(&mut best[..k], out);
+    for (j, &d) in dist.iter().enumerate() {
+        if j != skip {
+            top.push(d, j as u32);
+        }
+    }
 }
 
 /// Like [`knn_points_cloud`] for `clouds` consecutive clouds of `n` points each; the
@@ -103,25 +119,18 @@ pub fn knn_features(x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: 
         gemm(MatMut::new(&mut gram, n, n, n as isize), Mat::rows(&xc, n, d), Mat::new(&xc, d, n, 1, d as isize), false);
         let (gram, sq, xc) = (&gram, &sq, &xc);
         out[c * n * k..(c + 1) * n * k].par_chunks_mut(k).enumerate().for_each(|(i, row)| {
-            let mut dist = [0f32; 64 + RERANK];
             let mut idx = [0u32; 64 + RERANK];
-            let mut top = TopK::new(&mut dist[..kc], &mut idx[..kc]);
-            let g = &gram[i * n..(i + 1) * n];
-            for j in 0..n {
-                if j != i {
-                    top.push(sq[i] + sq[j] - 2.0 * g[j], j as u32);
-                }
-            }
+            let row_dist: Vec<f32> = gram[i * n..(i + 1) * n].iter().zip(sq.iter()).map(|(&g, &sj)| sq[i] + sj - 2.0 * g).collect();
+            select_k(&row_dist, i, &mut idx[..kc]);
             let a = &xc[i * d..(i + 1) * d];
-            let mut exact: Vec<(f64, u32)> = idx[..kc]
-                .iter()
-                .map(|&j| {
-                    let b = &xc[j as usize * d..(j as usize + 1) * d];
-                    (a.iter().zip(b).map(|(&p, &q)| ((p - q) as f64).powi(2)).sum(), j)
-                })
-                .collect();
-            exact.sort_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
-            row.iter_mut().zip(&exact).for_each(|(o, e)| *o = e.1);
+            let mut exact = [(0f64, 0u32); 64 + RERANK];
+            let exact = &mut exact[..kc];
+            for (e, &j) in exact.iter_mut().zip(&idx[..kc]) {
+                let b = &xc[j as usize * d..(j as usize + 1) * d];
+                *e = (a.iter().zip(b).map(|(&p, &q)| ((p - q) as f64).powi(2)).sum(), j);
+            }
+            exact.sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+            row.iter_mut().zip(exact.iter()).for_each(|(o, e)| *o = e.1);
         });
     }
 }
