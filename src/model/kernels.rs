@@ -118,19 +118,6 @@ pub fn relu_inplace(x: &mut [f32]) {
     x.par_chunks_mut(1 << 14).for_each(|c| c.iter_mut().for_each(|v| *v = v.max(0.0)));
 }
 
-/// Column-wise maximum over each block of `n` consecutive rows (one block per cloud):
-/// `x` is (clouds·n) × c, the result clouds × c.
-pub fn max_over_points(x: &[f32], clouds: usize, n: usize, c: usize) -> Vec<f32> {
-    let mut out = vec![f32::NEG_INFINITY; clouds * c];
-    out.par_chunks_mut(c).enumerate().for_each(|(cl, o)| {
-        for r in 0..n {
-            let row = &x[(cl * n + r) * c..(cl * n + r + 1) * c];
-            o.iter_mut().zip(row).for_each(|(m, &v)| *m = m.max(v));
-        }
-    });
-    out
-}
-
 /// Geometry shared by the graph operations of one HS-layer call: the vertices (rows × 3,
 /// `n` per cloud) and each row's `k` neighbours (indices local to the cloud).
 #[derive(Clone, Copy)]
