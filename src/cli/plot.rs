@@ -199,13 +199,12 @@ fn plot_metrics(stages: &[Metrics], icp: Option<&Metrics>, out: &Path) -> anyhow
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
-        .right_y_label_area_size(10)
         .build_cartesian_2d(-0.2f64..last + 1.3, 0f64..100f64)?;
     chart
         .configure_mesh()
         .x_desc("iteration (0 = initial pose)")
         .y_desc("mAP (%)")
-        .x_labels(stages.len())
+        .x_labels(4 * stages.len() + 4)
         .x_label_formatter(&|x| if (x - x.round()).abs() < 1e-6 && *x >= 0.0 && *x <= last { format!("{x:.0}") } else { String::new() })
         .draw()?;
     for (i, (label, key)) in SHOWN.iter().enumerate() {
