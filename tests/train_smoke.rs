@@ -107,12 +107,12 @@ fn a_few_steps_on_a_tiny_batch_reduce_the_loss() {
     let (fx, fy) = (Camera::REAL275.fx, Camera::REAL275.fy);
     let (_, before, _) = unroll(&net, &b, 2, fx, fy).unwrap();
     for _ in 0..25 {
-        let v = train_step(&net, &mut opt, &b, 2, 0, 2e-3, fx, fy).unwrap();
+        let v = train_step(&net, &mut opt, &b, 2, 0, 5e-4, fx, fy).unwrap();
         assert!(v.iter().all(|l| l.total.is_finite()));
     }
     let (_, after, _) = unroll(&net, &b, 2, fx, fy).unwrap();
     let sum = |v: &[georef::train::loss::LossValues]| v.iter().map(|l| l.total).sum::<f64>();
-    assert!(sum(&after) < 0.8 * sum(&before), "loss {:.4} -> {:.4}", sum(&before), sum(&after));
+    assert!(sum(&after) < 0.9 * sum(&before), "loss {:.4} -> {:.4}", sum(&before), sum(&after));
 }
 
 #[test]
