@@ -15,7 +15,7 @@ use crate::msgs::visualization_msgs::MarkerArray;
 use crate::frame::{frame_outputs, Frame, Pairer};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::RosMessage;
-use crate::refine::{PoseRefiner, RefineError, RefineOptions};
+use crate::refine::{PoseRefiner, RefineOptions};
 use crate::status::StatusCode;
 use crate::ros::args::{resolve_topic, RosArgs};
 use crate::ros::context::DdsEnv;
@@ -369,13 +369,8 @@ fn reject(what: &str, e: &ros2_client::ReadError, stats: &Stats) {
 fn drop_frame(p: Pending, outputs: &Outputs, stats: &Stats) {
     stats.frame_dropped();
     let reason = "dropped: a newer frame arrived while the worker was busy (frame_policy latest)";
-    let results: Vec<Result<crate::refine::Refinement, RefineError>> = p
-        .frame
-        .detections
-        .iter()
-        .map(|d| Err(RefineError { id: d.id.clone(), code: StatusCode::Dropped, reason: reason.into() }))
-        .collect();
-    outputs.statuses(frame_outputs(&p.frame, &results, Duration::ZERO).statuses, stats);
+    let frame = p.frame.into_failed(StatusCode::Dropped, reason);
+    outputs.statuses(frame_outputs(&frame, &[], Duration::ZERO).statuses, stats);
 }
 
 /// Takes frames off the queue and refines them, until the queue is closed.
