@@ -47,9 +47,13 @@ fn write_bag(path: &Path) -> usize {
 }
 
 type Key = (u64, String);
+/// Refined pose (position, orientation quaternion, size) by (stamp, id).
+type Refined = BTreeMap<Key, [f64; 10]>;
+/// Status (code, iterations) by (stamp, id).
+type Statuses = BTreeMap<Key, (u8, u32)>;
 
-/// Refined poses (position, orientation, size) and status codes by (stamp, id).
-fn outputs(path: &Path) -> (BTreeMap<Key, [f64; 10]>, BTreeMap<Key, (u8, u32)>) {
+/// The refined poses and the statuses of a bag.
+fn outputs(path: &Path) -> (Refined, Statuses) {
     let mut refined = BTreeMap::new();
     let mut statuses = BTreeMap::new();
     for m in BagReader::open(path).unwrap() {
