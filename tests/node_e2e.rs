@@ -118,7 +118,10 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
     for t in ["recording /georef/refined", "recording /georef/status"] {
         assert!(wait_for_log(&rec_log, t, Duration::from_secs(20)), "{}", std::fs::read_to_string(&rec_log).unwrap());
     }
-    std::thread::sleep(Duration::from_millis(500));
+    // The recorder must have matched the node's publishers before the first refined
+    // frame goes out (volatile durability: anything earlier is lost); discovery can take
+    // a few SPDP rounds on a loaded machine.
+    std::thread::sleep(Duration::from_secs(3));
 
     let play = Command::new(georef_bin())
         .current_dir(root())
@@ -128,7 +131,7 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
         .unwrap();
     assert!(play.status.success(), "play failed: {}", String::from_utf8_lossy(&play.stderr));
 
-    if rec.wait(Duration::from_secs(30)) != Some(0) {
+    if rec.wait(Duration::from_secs(60)) != Some(0) {
         panic!("record did not finish:\n{}\nnode:\n{}", std::fs::read_to_string(&rec_log).unwrap(), std::fs::read_to_string(&node_log).unwrap());
     }
     let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
