@@ -516,6 +516,14 @@ impl<'a> Machine<'a> {
         Ok(items)
     }
 
+    /// The decimal memo index that text-protocol PUT and GET carry on their own line.
+    fn line_index(&mut self, offset: usize, opcode: &str) -> Result<u32, PickleError> {
+        let line = self.line()?;
+        line.trim()
+            .parse()
+            .map_err(|_| self.malformed(offset, format!("{opcode} index is not a number")))
+    }
+
     fn memo_put(&mut self, offset: usize, index: u32) -> Result<(), PickleError> {
         let top = self.top(offset)?.clone();
         self.memo.insert(index, top);
@@ -845,11 +853,7 @@ impl<'a> Machine<'a> {
                 b'R' => self.reduce(offset)?,
                 b'b' => self.build(offset)?,
                 b'p' => {
-                    let idx = self.line()?;
-                    let idx = idx
-                        .trim()
-                        .parse()
-                        .map_err(|_| self.malformed(offset, "PUT index is not a number"))?;
+                    let idx = self.line_index(offset, "PUT")?;
                     self.memo_put(offset, idx)?;
                 }
                 b'q' => {
@@ -865,11 +869,7 @@ impl<'a> Machine<'a> {
                     self.memo_put(offset, idx)?;
                 }
                 b'g' => {
-                    let idx = self.line()?;
-                    let idx = idx
-                        .trim()
-                        .parse()
-                        .map_err(|_| self.malformed(offset, "GET index is not a number"))?;
+                    let idx = self.line_index(offset, "GET")?;
                     self.memo_get(offset, idx)?;
                 }
                 b'h' => {
