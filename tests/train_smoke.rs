@@ -107,7 +107,7 @@ fn a_few_steps_on_a_tiny_batch_reduce_the_loss() {
     let (fx, fy) = (Camera::REAL275.fx, Camera::REAL275.fy);
     let (_, before, _) = unroll(&net, &b, 2, fx, fy).unwrap();
     for _ in 0..25 {
-        let v = train_step(&net, &mut opt, &b, 2, 0, 5e-4, fx, fy).unwrap();
+        let v = train_step(&net, &mut opt, &b, 2, 0, 5e-4, None, fx, fy).unwrap();
         assert!(v.iter().all(|l| l.total.is_finite()));
     }
     let (_, after, _) = unroll(&net, &b, 2, fx, fy).unwrap();
@@ -137,7 +137,7 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
     let (vm, net, mut opt) = fresh(&cfg, 21);
     let b = batch(&cfg, 3);
     for _ in 0..3 {
-        train_step(&net, &mut opt, &b, 2, 0, 1e-3, fx, fy).unwrap();
+        train_step(&net, &mut opt, &b, 2, 0, 1e-3, Some(1.0), fx, fy).unwrap();
     }
     let train = TrainConfig {
         seed: 21,
@@ -151,6 +151,7 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
         augment: Augment::default(),
         fx,
         fy,
+        clip_grad: Some(1.0),
     };
     let state = RunState {
         iteration: 3,
@@ -189,8 +190,8 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
     }
 
     // One more step from either copy (same optimiser moments) gives the same weights.
-    train_step(&net, &mut opt, &b, 2, 0, 1e-3, fx, fy).unwrap();
-    train_step(&net2, &mut opt2, &b, 2, 0, 1e-3, fx, fy).unwrap();
+    train_step(&net, &mut opt, &b, 2, 0, 1e-3, Some(1.0), fx, fy).unwrap();
+    train_step(&net2, &mut opt2, &b, 2, 0, 1e-3, Some(1.0), fx, fy).unwrap();
     assert_eq!(all_values(&vm), all_values(&vm2));
 
     // A checkpoint of another model is refused with a reason.

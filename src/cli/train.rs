@@ -41,6 +41,13 @@ pub struct Args {
     /// Iterations of the whole schedule.
     #[arg(long, default_value_t = 20000)]
     iterations: u64,
+    /// On `--resume`: change the run's length (and the end of its schedule) to this many
+    /// iterations, e.g. to fit the time left once the speed is known.
+    #[arg(long, requires = "resume")]
+    extend_to: Option<u64>,
+    /// Clip the gradient to this global L2 norm (0: no clipping).
+    #[arg(long, default_value_t = 1.0)]
+    clip_grad: f64,
     /// Flat learning rate (AdamW).
     #[arg(long, default_value_t = 5e-4)]
     lr: f64,
@@ -131,6 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         augment: Augment::default(),
         fx: camera.fx,
         fy: camera.fy,
+        clip_grad: (args.clip_grad > 0.0).then_some(args.clip_grad),
     };
     let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let library = ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?;
@@ -146,9 +154,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if saved_cfg != model_cfg {
             bail!("{} was trained with another model config", dir.display());
         }
-        let state = checkpoint::load(&dir, &mut varmap, Some(&mut opt))
+        let mut state = checkpoint::load(&dir, &mut varmap, Some(&mut opt))
             .with_context(|| format!("resuming from {}", dir.display()))?;
-        if state.train != fresh {
+        if let Some(total) = args.extend_to {
+            if total <= state.iteration {
+                bail!("--extend-to {total}: the run is already at iteration {}", state.iteration);
+            }
+            state.train.iterations = total;
+            state.train.schedule.total = total;
+        }
+        if state.train != fresh && args.extend_to.is_none() {
             tracing::warn!("resuming with the run's saved training settings; the command-line settings differ and are ignored");
         }
         tracing::info!(iteration = state.iteration, "resumed");

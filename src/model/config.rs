@@ -104,10 +104,11 @@ impl Config {
     }
 
     /// Narrow widths for fast CPU inference: a quarter of the channels almost everywhere
-    /// and half the points (kNN cost grows with the square of the points).
+    /// and a quarter of the points (kNN cost grows with the square of the points, and at
+    /// 128 points per cloud four steps fit in 10 ms per detection here).
     pub fn compact() -> Config {
         Config {
-            num_points: 256,
+            num_points: 128,
             neighbors: 10,
             supports: 7,
             p_mat_conv1: 32,

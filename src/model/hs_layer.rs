@@ -2,15 +2,19 @@
 //! their outlier-robust global feature (ORL), as differentiable candle modules.
 
 use super::conv::Pointwise;
+use super::hs_op::HsGraph;
 use super::knn;
-use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
+use std::sync::Arc;
 
 /// The neighbours of every point of `clouds` stacked clouds, as one flat U32 tensor of
 /// row indices into the stacked clouds (for `index_select`).
 #[derive(Debug, Clone)]
 pub struct Neighbours {
     global: Tensor,
+    local: Arc<Vec<u32>>,
+    n: usize,
     k: usize,
 }
 
@@ -18,9 +22,8 @@ impl Neighbours {
     /// Wraps cloud-local indices (clouds·n × k).
     pub fn from_local(local: Vec<u32>, n: usize, k: usize, device: &Device) -> Result<Self> {
         let len = local.len();
-        let global: Vec<u32> =
-            local.into_iter().enumerate().map(|(e, j)| j + ((e / (n * k)) * n) as u32).collect();
-        Ok(Neighbours { global: Tensor::from_vec(global, len, device)?, k })
+        let global: Vec<u32> = local.iter().enumerate().map(|(e, &j)| j + ((e / (n * k)) * n) as u32).collect();
+        Ok(Neighbours { global: Tensor::from_vec(global, len, device)?, local: Arc::new(local), n, k })
     }
 
     /// Neighbours by point distance of `v` (clouds, n, 3).
@@ -47,14 +50,9 @@ impl Neighbours {
         x.reshape((clouds * n, d))?.index_select(&self.global, 0)?.reshape((clouds, n, self.k, d))
     }
 
-    /// Unit directions from each vertex of `v` (clouds, n, 3) to its neighbours, as
-    /// `F.normalize` gives them: (clouds, n, k, 3).
-    pub fn directions(&self, v: &Tensor) -> Result<Tensor> {
-        let d = self.gather(v)?.broadcast_sub(&v.unsqueeze(2)?)?;
-        // sqrt(|d|² + 1e-24) equals max(|d|, 1e-12) wherever it matters and keeps the
-        // gradient finite at coincident points.
-        let len = (d.sqr()?.sum_keepdim(D::Minus1)? + 1e-24)?.sqrt()?;
-        d.broadcast_div(&len)
+    /// These neighbours over the vertices `v` (clouds, n, 3), for the fused aggregation.
+    pub fn graph(&self, v: &Tensor) -> Result<HsGraph> {
+        HsGraph::new(Arc::new(v.flatten_all()?.to_vec1()?), self.local.clone(), self.n, self.k)
     }
 }
 
@@ -72,19 +70,6 @@ pub(crate) fn mm_rows(x: &Tensor, w: &Tensor) -> Result<Tensor> {
 fn unit_columns(dirs: &Tensor) -> Result<Tensor> {
     let len = (dirs.sqr()?.sum_keepdim(0)? + 1e-24)?.sqrt()?;
     dirs.broadcast_div(&len)
-}
-
-/// `relu(d · dirs)` for unit neighbour directions (clouds, n, k, 3): (clouds, n, k, S·C).
-fn theta(dirs: &Tensor, support: &Tensor) -> Result<Tensor> {
-    let (clouds, n, k, _) = dirs.dims4()?;
-    let sc = support.dim(1)?;
-    dirs.reshape((clouds * n * k, 3))?.matmul(support)?.relu()?.reshape((clouds, n, k, sc))
-}
-
-/// Max over neighbours then mean over supports of (clouds, n, k, S·C): (clouds, n, C).
-fn max_then_mean(act: &Tensor, s: usize) -> Result<Tensor> {
-    let (clouds, n, k, sc) = act.dims4()?;
-    act.reshape((clouds, n, k, s, sc / s))?.max(2)?.mean(2)
 }
 
 /// The ORL: `conv2([f0 ; mean_points(max_neighbours(f0))]) + f0`, the concatenation done
@@ -142,8 +127,9 @@ impl HsSurface {
 
     /// `v` (clouds, n, 3) with its point-distance neighbours: (clouds, n, kernels).
     pub fn forward(&self, v: &Tensor, nbr: &Neighbours) -> Result<Tensor> {
-        let th = theta(&nbr.directions(v)?, &unit_columns(&self.directions)?)?;
-        let f0 = max_then_mean(&th, self.supports)?;
+        let (clouds, n, _) = v.dims3()?;
+        let f0 = nbr.graph(v)?.surface(&unit_columns(&self.directions)?, self.kernels, self.supports)?;
+        let f0 = f0.reshape((clouds, n, self.kernels))?;
         self.orl.forward(&f0, nbr)? + self.ste.forward(v)?
     }
 
@@ -211,11 +197,11 @@ impl HsLayer {
     /// Vertices `v` (clouds, n, 3) and features `f` (clouds, n, C_in), with the feature-
     /// distance neighbours of `f` and the point-distance neighbours of `v` (for the ORL).
     pub fn forward(&self, v: &Tensor, f: &Tensor, nbr_feat: &Neighbours, nbr_orl: &Neighbours) -> Result<Tensor> {
-        let th = theta(&nbr_feat.directions(v)?, &unit_columns(&self.directions)?)?;
+        let (clouds, n, _) = v.dims3()?;
         let y = mm_rows(f, &self.weights)?.broadcast_add(&self.bias)?;
-        let centre = y.narrow(2, 0, self.c_out)?;
-        let support = nbr_feat.gather(&y.narrow(2, self.c_out, self.supports * self.c_out)?.contiguous()?)?;
-        let f0 = (centre + max_then_mean(&(th * support)?, self.supports)?)?;
+        let y = y.reshape((clouds * n, (self.supports + 1) * self.c_out))?;
+        let f0 = nbr_feat.graph(v)?.aggregate(&y, &unit_columns(&self.directions)?, self.c_out, self.supports)?;
+        let f0 = f0.reshape((clouds, n, self.c_out))?;
         self.orl.forward(&f0, nbr_orl)? + self.ste.forward(f)?
     }
 

@@ -12,6 +12,7 @@ mod feat_net;
 mod georef;
 mod head;
 mod hs_layer;
+pub mod hs_op;
 pub mod kernels;
 pub mod knn;
 mod lat;

@@ -28,7 +28,7 @@ pub const IDENTITY_HEADS: [(&str, [f32; 3]); 4] = [
 ];
 
 /// The output conv of the heads starts at this fraction of its default scale.
-pub const HEAD_OUTPUT_SCALE: f64 = 0.1;
+pub const HEAD_OUTPUT_SCALE: f64 = 0.01;
 
 /// Redraws the random variables of `varmap` from `seed`, then makes the heads start
 /// as the identity update (see the module doc).

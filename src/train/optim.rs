@@ -64,9 +64,43 @@ impl AdamW {
         self.step
     }
 
+    /// The global L2 norm of the gradients of this optimiser's variables.
+    pub fn grad_norm(&self, grads: &GradStore) -> Result<f64> {
+        let mut sq = 0f64;
+        for s in &self.slots {
+            if let Some(g) = grads.get(s.var.as_tensor()) {
+                sq += g.sqr()?.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+            }
+        }
+        Ok(sq.sqrt())
+    }
+
+    /// One update with learning rate `lr`, the gradients first scaled to a global norm of
+    /// at most `clip` (one bad batch, e.g. a near-degenerate pose, must not throw the
+    /// moments off); variables without a gradient are left as they are (their moments do
+    /// not decay either).
+    pub fn step_clipped(&mut self, grads: &GradStore, lr: f64, clip: Option<f64>) -> Result<()> {
+        let scale = match clip {
+            Some(max) => {
+                let norm = self.grad_norm(grads)?;
+                if !norm.is_finite() {
+                    // A NaN gradient would poison every moment: skip the batch.
+                    return Ok(());
+                }
+                if norm > max { max / norm } else { 1.0 }
+            }
+            None => 1.0,
+        };
+        self.update(grads, lr, scale)
+    }
+
     /// One update with learning rate `lr`; variables without a gradient are left as
     /// they are (their moments do not decay either).
     pub fn step(&mut self, grads: &GradStore, lr: f64) -> Result<()> {
+        self.update(grads, lr, 1.0)
+    }
+
+    fn update(&mut self, grads: &GradStore, lr: f64, scale: f64) -> Result<()> {
         self.step += 1;
         let c = self.cfg;
         let bc1 = 1.0 - c.beta1.powi(self.step as i32);
@@ -75,7 +109,7 @@ impl AdamW {
             let Some(g) = grads.get(s.var.as_tensor()) else { continue };
             // Gradients and moments are detached: a moment computed from a gradient
             // with its history would keep every past iteration's graph alive.
-            let g = g.detach().to_dtype(s.m.dtype())?;
+            let g = (g.detach().to_dtype(s.m.dtype())? * scale)?;
             let m = ((&s.m * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
             let v = ((&s.v * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
             let upd = (m.affine(1.0 / bc1, 0.0)? / (v.affine(1.0 / bc2, 0.0)?.sqrt()? + c.eps)?)?;

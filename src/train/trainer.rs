@@ -54,6 +54,10 @@ pub struct TrainConfig {
     pub fx: f64,
     /// See `fx`.
     pub fy: f64,
+    /// Largest global L2 norm of the gradient; larger gradients are scaled down to it
+    /// (`None`: no clipping; runs saved before the option existed had none).
+    #[serde(default)]
+    pub clip_grad: Option<f64>,
 }
 
 /// Which refinement steps of an iteration carry gradients.
@@ -153,12 +157,13 @@ pub fn train_step<N: Network + ?Sized>(
     steps: usize,
     first_grad: usize,
     lr: f64,
+    clip: Option<f64>,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<Vec<LossValues>> {
     let (total, values, _) = unroll_from(net, batch, steps, first_grad, fx, fy)?;
     let grads = total.backward()?;
-    opt.step(&grads, lr)?;
+    opt.step_clipped(&grads, lr, clip)?;
     Ok(values)
 }
 
