@@ -382,27 +382,23 @@ impl FastNet {
             row[..hd].copy_from_slice(&heads[0].w_point[r * hd..(r + 1) * hd]);
             row[hd..].copy_from_slice(&heads[1].w_point[r * hd..(r + 1) * hd]);
         }
+        // Biases are not added to the rows: GroupNorm takes them into account.
         let mut y0 = vec![0f32; rows * w2];
-        y0.par_chunks_mut(w2).enumerate().for_each(|(r, row)| {
-            let cl = r / n;
-            row[..hd].copy_from_slice(&biases[0][cl * hd..(cl + 1) * hd]);
-            row[hd..].copy_from_slice(&biases[1][cl * hd..(cl + 1) * hd]);
-        });
-        gemm(MatMut::new(&mut y0, rows, w2, w2 as isize), Mat::rows(f, rows, d), Mat::rows(&w_point, d, w2), true);
+        gemm(MatMut::new(&mut y0, rows, w2, w2 as isize), Mat::rows(f, rows, d), Mat::rows(&w_point, d, w2), false);
         let mut y1 = vec![0f32; rows * w2];
         for (hi, h) in heads.iter().enumerate() {
             let (gw, gb) = &h.gn[0];
-            kernels::group_norm_gelu(&mut y0, w2, hi * hd, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n);
-            let b3 = h.conv3.bias.as_deref().expect("head convs have a bias");
-            y1.par_chunks_mut(w2).for_each(|row| row[hi * hd..(hi + 1) * hd].copy_from_slice(b3));
+            kernels::group_norm_gelu(&mut y0, w2, hi * hd, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &biases[hi]);
             gemm(
                 MatMut::new(&mut y1[hi * hd..], rows, hd, w2 as isize),
                 Mat::new(&y0[hi * hd..], rows, hd, w2 as isize, 1),
                 Mat::rows(&h.conv3.wt, hd, hd),
-                true,
+                false,
             );
+            let b3 = h.conv3.bias.as_deref().expect("head convs have a bias");
+            let b3_per_cloud: Vec<f32> = b3.iter().copied().cycle().take(clouds * hd).collect();
             let (gw, gb) = &h.gn[1];
-            kernels::group_norm_gelu(&mut y1, w2, hi * hd, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n);
+            kernels::group_norm_gelu(&mut y1, w2, hi * hd, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &b3_per_cloud);
         }
         let mut out = [vec![0f32; batch * 3], vec![0f32; batch * 3]];
         for (hi, h) in heads.iter().enumerate() {

@@ -132,7 +132,8 @@ impl GeoRef {
         let to_vec = |t: &Tensor| -> Result<Vec<f32>> { t.to_dtype(DType::F32)?.flatten_all()?.to_vec1() };
         let mut v = to_vec(obs)?;
         v.extend(to_vec(prior)?);
-        let out = self.fast.forward(&v, &to_vec(size)?, b, features);
+        let sizes = to_vec(size)?;
+        let out = on_pool(|| self.fast.forward(&v, &sizes, b, features));
         let dev = obs.device();
         let heads = HeadOutputs {
             rot6d: Tensor::from_vec(out.rot6d, (b, 6), dev)?,
@@ -192,3 +193,15 @@ impl GeoRef {
         Ok((heads, feats))
     }
 }
+
+/// Runs `f` on a worker of rayon's global pool (`join` from outside the pool hands the
+/// whole call to a worker and parks the caller). Called from outside, the fast path's
+/// sequential stretches would run on the caller's thread while the workers spin between
+/// parallel sections: three busy threads on two cores, and a quarter more CPU time.
+fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        return f();
+    }
+    rayon::join(f, || ()).0
+}
+

@@ -1,9 +1,9 @@
 //! Fused CPU kernels of the fast inference path, on row-major f32 buffers
 //! (rows = points of all clouds stacked, columns = channels).
 //!
-//! The hot loops are written once and compiled twice: for the baseline target and, picked
-//! at run time, with AVX2 (and FMA in the HS-layer kernel, which rounds slightly
-//! differently from the baseline build, well below the network's f32 noise).
+//! The hot loops are written once and compiled three times: for the baseline target and,
+//! picked at run time, with AVX2 + FMA or AVX-512 (FMA rounds slightly differently from
+//! the baseline build, well below the network's f32 noise).
 
 use rayon::prelude::*;
 
@@ -152,12 +152,24 @@ pub fn hs_aggregate(g: Graph<'_>, dirs: &[f32], c: usize, s: usize, y: Option<&[
 #[inline]
 fn hs_row(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F (which includes FMA), checked just above.
+        unsafe { hs_row_avx512(g, i, dirs, c, s, y, acc, out) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports AVX2 and FMA, checked just above.
         unsafe { hs_row_avx2(g, i, dirs, c, s, y, acc, out) };
         return;
     }
     hs_row_generic::<false>(g, i, dirs, c, s, y, acc, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn hs_row_avx512(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
+    hs_row_generic::<true>(g, i, dirs, c, s, y, acc, out)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -251,59 +263,77 @@ pub fn orl_global(g: Graph<'_>, f0: &[f32], c: usize) -> Vec<f32> {
 }
 
 /// GroupNorm (per detection, over its two clouds' rows) followed by the erf GELU, in
-/// place on columns `col0..col0 + d` of `x` (row stride `ld`). Rows are grouped by cloud:
-/// detection b owns clouds b and `batch + b`, `n` rows each.
+/// place on columns `col0..col0 + d` of `x` (row stride `ld`), of `x + bias`: `bias`
+/// (clouds × d) is a per-cloud channel offset that the statistics and the affine step
+/// take into account, so the caller need not add it to every row first. Rows are
+/// grouped by cloud: detection b owns clouds b and `batch + b`, `n` rows each.
 #[allow(clippy::too_many_arguments)]
-pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize) {
+pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize, bias: &[f32]) {
+    let clouds = 2 * batch;
+    assert!(bias.len() == clouds * d && x.len() >= clouds * n * ld);
     let cg = d / groups;
-    // Per-channel scale and shift for each detection.
-    let mut affine = vec![(0f32, 0f32); batch * d];
-    for b in 0..batch {
-        let rows: Vec<usize> = (b * n..(b + 1) * n).chain((batch + b) * n..(batch + b + 1) * n).collect();
-        let x_ro: &[f32] = x;
-        let (sum, sq) = rows
-            .par_chunks(64)
-            .map(|chunk| {
-                let mut sum = vec![0f64; d];
-                let mut sq = vec![0f64; d];
-                for &r in chunk {
-                    let row = &x_ro[r * ld + col0..r * ld + col0 + d];
-                    for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
-                        *s += v as f64;
-                        *q += (v as f64) * (v as f64);
-                    }
+    // Per-cloud channel sums of x itself; the bias enters in closed form below.
+    let x_ro: &[f32] = x;
+    let stats: Vec<(Vec<f64>, Vec<f64>)> = (0..clouds)
+        .into_par_iter()
+        .map(|cl| {
+            let mut sum = vec![0f64; d];
+            let mut sq = vec![0f64; d];
+            for r in cl * n..(cl + 1) * n {
+                let row = &x_ro[r * ld + col0..r * ld + col0 + d];
+                for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
+                    *s += v as f64;
+                    *q += (v as f64) * (v as f64);
                 }
-                (sum, sq)
-            })
-            .reduce(
-                || (vec![0f64; d], vec![0f64; d]),
-                |(mut s1, mut q1), (s2, q2)| {
-                    s1.iter_mut().zip(&s2).for_each(|(a, b)| *a += b);
-                    q1.iter_mut().zip(&q2).for_each(|(a, b)| *a += b);
-                    (s1, q1)
-                },
-            );
+            }
+            (sum, sq)
+        })
+        .collect();
+    // Per-cloud channel scale and shift.
+    let mut affine = vec![(0f32, 0f32); clouds * d];
+    let nf = n as f64;
+    for b in 0..batch {
+        let pair = [b, batch + b];
         let count = (2 * n * cg) as f64;
         for gi in 0..groups {
-            let s: f64 = sum[gi * cg..(gi + 1) * cg].iter().sum();
-            let q: f64 = sq[gi * cg..(gi + 1) * cg].iter().sum();
+            let (mut s, mut q) = (0f64, 0f64);
+            for &cl in &pair {
+                let (sum, sq) = &stats[cl];
+                for ch in gi * cg..(gi + 1) * cg {
+                    let o = bias[cl * d + ch] as f64;
+                    s += sum[ch] + nf * o;
+                    q += sq[ch] + 2.0 * o * sum[ch] + nf * o * o;
+                }
+            }
             let mean = s / count;
             let var = (q / count - mean * mean).max(0.0);
             let rstd = 1.0 / (var + eps).sqrt();
-            for ch in gi * cg..(gi + 1) * cg {
-                let a = rstd * gamma[ch] as f64;
-                affine[b * d + ch] = (a as f32, (beta[ch] as f64 - mean * a) as f32);
+            for &cl in &pair {
+                for ch in gi * cg..(gi + 1) * cg {
+                    let a = rstd * gamma[ch] as f64;
+                    let shift = beta[ch] as f64 + (bias[cl * d + ch] as f64 - mean) * a;
+                    affine[cl * d + ch] = (a as f32, shift as f32);
+                }
             }
         }
     }
-    x.par_chunks_mut(ld).enumerate().for_each(|(r, row)| {
-        let b = (r / n) % batch;
-        gelu_affine_row(&mut row[col0..col0 + d], &affine[b * d..(b + 1) * d]);
+    const ROWS: usize = 16;
+    x[..clouds * n * ld].par_chunks_mut(ld * ROWS).enumerate().for_each(|(blk, rows)| {
+        for (r, row) in rows.chunks_mut(ld).enumerate() {
+            let cl = (blk * ROWS + r) / n;
+            gelu_affine_row(&mut row[col0..col0 + d], &affine[cl * d..(cl + 1) * d]);
+        }
     });
 }
 
 #[inline]
 fn gelu_affine_row(row: &mut [f32], affine: &[(f32, f32)]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F (which includes FMA), checked just above.
+        unsafe { gelu_affine_row_avx512(row, affine) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports AVX2 and FMA, checked just above.
@@ -311,6 +341,12 @@ fn gelu_affine_row(row: &mut [f32], affine: &[(f32, f32)]) {
         return;
     }
     gelu_affine_row_generic::<false>(row, affine)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn gelu_affine_row_avx512(row: &mut [f32], affine: &[(f32, f32)]) {
+    gelu_affine_row_generic::<true>(row, affine)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -348,10 +384,14 @@ fn exp_nonpositive<const FMA: bool>(z: f32) -> f32 {
     let z = z.max(-87.0);
     // Round to nearest by the 1.5·2^23 trick (no SSE4.1 rounding instruction needed).
     const MAGIC: f32 = 12_582_912.0;
-    let n = m(z, std::f32::consts::LOG2_E, MAGIC) - MAGIC;
+    let shifted = m(z, std::f32::consts::LOG2_E, MAGIC);
+    let n = shifted - MAGIC;
     let r = m(-n, 1.428_606_8e-6, m(-n, 0.693_145_75, z));
     let p = m(r, m(r, m(r, m(r, m(r, m(r, m(r, 1.0 / 5040.0, 1.0 / 720.0), 1.0 / 120.0), 1.0 / 24.0), 1.0 / 6.0), 0.5), 1.0), 1.0);
-    let scale = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    // The integer n sits in the low mantissa bits of `shifted`: reading it from there
+    // stays in vector registers, where the saturating `as i32` is scalarised.
+    let n_int = shifted.to_bits().wrapping_sub(MAGIC.to_bits()) as i32;
+    let scale = f32::from_bits(((n_int + 127) as u32) << 23);
     p * scale
 }
 

@@ -45,37 +45,82 @@ impl<'a> TopK<'a> {
     }
 }
 
+/// Rows per parallel task: enough work to amortise a task, few enough to balance.
+const ROWS_PER_TASK: usize = 16;
+
 /// For every point of one cloud (`x`: n × 3, row-major), the indices of its `k` nearest
 /// other points by squared Euclidean distance, into `out` (n × k).
 pub fn knn_points_cloud(x: &[f32], k: usize, out: &mut [u32]) {
-    let n = x.len() / 3;
-    debug_assert!(k < n && out.len() == n * k);
-    // Coordinates split by axis so that a row's distances vectorise.
-    let axis = |a: usize| -> Vec<f32> { (0..n).map(|j| x[3 * j + a]).collect() };
-    let (xs, ys, zs) = (axis(0), axis(1), axis(2));
-    out.par_chunks_mut(k * 16).enumerate().for_each(|(blk, rows)| {
-        let mut row_dist = vec![0f32; n];
-        for (r, row) in rows.chunks_mut(k).enumerate() {
-            let i = blk * 16 + r;
-            let (xi, yi, zi) = (xs[i], ys[i], zs[i]);
-            for (((d, &px), &py), &pz) in row_dist.iter_mut().zip(&xs).zip(&ys).zip(&zs) {
-                let (dx, dy, dz) = (px - xi, py - yi, pz - zi);
-                *d = dx * dx + dy * dy + dz * dz;
-            }
-            select_k(&row_dist, i, row);
-        }
-    });
+    knn_points(x, 1, x.len() / 3, k, out)
 }
 
 /// The `out.len()` smallest entries of `dist` other than `dist[skip]`, ascending, ties to
 /// the lower index.
+///
+/// Once `k` candidates are held, almost every entry is farther than the k-th: the scan
+/// tests blocks of entries against that bound at once and visits only the ones that pass.
 fn select_k(dist: &[f32], skip: usize, out: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F, checked just above.
+        unsafe { select_k_avx512(dist, skip, out) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        unsafe { select_k_avx2(dist, skip, out) };
+        return;
+    }
+    select_k_generic(dist, skip, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn select_k_avx512(dist: &[f32], skip: usize, out: &mut [u32]) {
+    select_k_generic(dist, skip, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn select_k_avx2(dist: &[f32], skip: usize, out: &mut [u32]) {
+    select_k_generic(dist, skip, out)
+}
+
+#[inline(always)]
+fn select_k_generic(dist: &[f32], skip: usize, out: &mut [u32]) {
+    const BLOCK: usize = 16;
     let k = out.len();
     let mut best = [0f32; 64 + RERANK];
     let mut top = TopK::new(&mut best[..k], out);
-    for (j, &d) in dist.iter().enumerate() {
+    // The first k candidates enter unconditionally (a NaN ranks as +inf).
+    let mut j = 0;
+    while top.len < k && j < dist.len() {
         if j != skip {
-            top.push(d, j as u32);
+            top.push(dist[j], j as u32);
+        }
+        j += 1;
+    }
+    let visit = |top: &mut TopK<'_>, j: usize| {
+        if j != skip {
+            top.push(dist[j], j as u32);
+        }
+    };
+    while j < dist.len() && j % BLOCK != 0 {
+        visit(&mut top, j);
+        j += 1;
+    }
+    for (b, block) in dist[j..].chunks(BLOCK).enumerate() {
+        // Strictly below the bound or nothing: a NaN compares false and never enters.
+        let bound = top.dist[k - 1];
+        let mut mask = 0u32;
+        for (t, &d) in block.iter().enumerate() {
+            mask |= ((d < bound) as u32) << t;
+        }
+        while mask != 0 {
+            let t = mask.trailing_zeros() as usize;
+            mask &= mask - 1;
+            visit(&mut top, j + b * BLOCK + t);
         }
     }
 }
@@ -83,9 +128,24 @@ fn select_k(dist: &[f32], skip: usize, out: &mut [u32]) {
 /// Like [`knn_points_cloud`] for `clouds` consecutive clouds of `n` points each; the
 /// indices are local to each cloud.
 pub fn knn_points(x: &[f32], clouds: usize, n: usize, k: usize, out: &mut [u32]) {
-    for c in 0..clouds {
-        knn_points_cloud(&x[c * n * 3..(c + 1) * n * 3], k, &mut out[c * n * k..(c + 1) * n * k]);
-    }
+    debug_assert!(k < n && out.len() == clouds * n * k && x.len() == clouds * n * 3);
+    // Coordinates split by axis so that a row's distances vectorise.
+    let axis = |a: usize| -> Vec<f32> { (0..clouds * n).map(|j| x[3 * j + a]).collect() };
+    let (xs, ys, zs) = (axis(0), axis(1), axis(2));
+    out.par_chunks_mut(k * ROWS_PER_TASK).enumerate().for_each(|(blk, rows)| {
+        let mut row_dist = vec![0f32; n];
+        for (r, row) in rows.chunks_mut(k).enumerate() {
+            let i = blk * ROWS_PER_TASK + r;
+            let base = (i / n) * n;
+            let (xi, yi, zi) = (xs[i], ys[i], zs[i]);
+            let cloud = base..base + n;
+            for (((d, &px), &py), &pz) in row_dist.iter_mut().zip(&xs[cloud.clone()]).zip(&ys[cloud.clone()]).zip(&zs[cloud]) {
+                let (dx, dy, dz) = (px - xi, py - yi, pz - zi);
+                *d = dx * dx + dy * dy + dz * dz;
+            }
+            select_k(&row_dist, i - base, row);
+        }
+    });
 }
 
 /// Extra candidates taken from the gemm-based ranking and re-ranked by exact distance.
@@ -101,38 +161,60 @@ const RERANK: usize = 4;
 /// result is the true neighbour set unless two distances agree to about 1e-7.
 pub fn knn_features(x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: usize, out: &mut [u32]) {
     let kc = (k + RERANK).min(n - 1);
-    let mut gram = vec![0f32; n * n];
-    let mut xc = vec![0f32; n * d];
-    let mut sq = vec![0f32; n];
-    for c in 0..clouds {
+    // Clouds in parallel as well as rows: at batch 1 there are only two clouds, and one
+    // cloud's gram product is too small to keep both cores busy on its own.
+    out[..clouds * n * k].par_chunks_mut(n * k).enumerate().for_each(|(c, out_c)| {
         let f = &x[c * n * ld..];
         let mut mean = vec![0f64; d];
         for i in 0..n {
             mean.iter_mut().zip(&f[i * ld..i * ld + d]).for_each(|(m, &v)| *m += v as f64);
         }
         let mean: Vec<f32> = mean.iter().map(|m| (m / n as f64) as f32).collect();
+        let mut xc = vec![0f32; n * d];
+        let mut sq = vec![0f32; n];
         for i in 0..n {
             let row = &mut xc[i * d..(i + 1) * d];
             row.iter_mut().zip(&f[i * ld..i * ld + d]).zip(&mean).for_each(|((o, &v), &m)| *o = v - m);
             sq[i] = row.iter().map(|v| v * v).sum();
         }
+        let mut gram = vec![0f32; n * n];
         gemm(MatMut::new(&mut gram, n, n, n as isize), Mat::rows(&xc, n, d), Mat::new(&xc, d, n, 1, d as isize), false);
         let (gram, sq, xc) = (&gram, &sq, &xc);
-        out[c * n * k..(c + 1) * n * k].par_chunks_mut(k).enumerate().for_each(|(i, row)| {
-            let mut idx = [0u32; 64 + RERANK];
-            let row_dist: Vec<f32> = gram[i * n..(i + 1) * n].iter().zip(sq.iter()).map(|(&g, &sj)| sq[i] + sj - 2.0 * g).collect();
-            select_k(&row_dist, i, &mut idx[..kc]);
-            let a = &xc[i * d..(i + 1) * d];
-            let mut exact = [(0f64, 0u32); 64 + RERANK];
-            let exact = &mut exact[..kc];
-            for (e, &j) in exact.iter_mut().zip(&idx[..kc]) {
-                let b = &xc[j as usize * d..(j as usize + 1) * d];
-                *e = (a.iter().zip(b).map(|(&p, &q)| ((p - q) as f64).powi(2)).sum(), j);
+        out_c.par_chunks_mut(k * ROWS_PER_TASK).enumerate().for_each(|(blk, rows)| {
+            let mut row_dist = vec![0f32; n];
+            for (r, row) in rows.chunks_mut(k).enumerate() {
+                let i = blk * ROWS_PER_TASK + r;
+                row_dist.iter_mut().zip(&gram[i * n..(i + 1) * n]).zip(sq.iter()).for_each(|((o, &g), &sj)| *o = sq[i] + sj - 2.0 * g);
+                let mut idx = [0u32; 64 + RERANK];
+                select_k(&row_dist, i, &mut idx[..kc]);
+                let a = &xc[i * d..(i + 1) * d];
+                let mut exact = [(0f64, 0u32); 64 + RERANK];
+                let exact = &mut exact[..kc];
+                for (e, &j) in exact.iter_mut().zip(&idx[..kc]) {
+                    *e = (exact_sq_dist(a, &xc[j as usize * d..(j as usize + 1) * d]), j);
+                }
+                exact.sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+                row.iter_mut().zip(exact.iter()).for_each(|(o, e)| *o = e.1);
             }
-            exact.sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
-            row.iter_mut().zip(exact.iter()).for_each(|(o, e)| *o = e.1);
         });
+    });
+}
+
+/// `Σ (a − b)²` in f64, over eight independent partial sums so that it vectorises (a
+/// single running sum would pin the loop to one scalar addition per element).
+fn exact_sq_dist(a: &[f32], b: &[f32]) -> f64 {
+    const LANES: usize = 8;
+    let mut acc = [0f64; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (pa, pb) in ca.zip(cb) {
+        for t in 0..LANES {
+            let d = (pa[t] - pb[t]) as f64;
+            acc[t] += d * d;
+        }
     }
+    let tail: f64 = ra.iter().zip(rb).map(|(&p, &q)| ((p - q) as f64).powi(2)).sum();
+    acc.iter().sum::<f64>() + tail
 }
 
 #[cfg(test)]
@@ -163,5 +245,35 @@ mod tests {
         assert_eq!(out[0], 1);
         assert_eq!(out[2], 0);
         assert!(out.iter().all(|&j| j < 4));
+    }
+
+    #[test]
+    fn selection_matches_a_full_sort() {
+        let mut state = 12345u64;
+        let mut next = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as u32
+        };
+        for case in 0..200 {
+            let len = 12 + (next() % 600) as usize;
+            let k = 1 + (next() as usize % 11.min(len - 1));
+            // Few distinct values, so ties are common; some NaNs.
+            let dist: Vec<f32> = (0..len)
+                .map(|_| match next() % 50 {
+                    0 => f32::NAN,
+                    v => (v % 17) as f32 * 0.5,
+                })
+                .collect();
+            let skip = next() as usize % len;
+            let mut want: Vec<(f32, u32)> = (0..len)
+                .filter(|&j| j != skip)
+                .map(|j| (if dist[j].is_nan() { f32::INFINITY } else { dist[j] }, j as u32))
+                .collect();
+            want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let mut got = vec![0u32; k];
+            select_k(&dist, skip, &mut got);
+            let want: Vec<u32> = want[..k].iter().map(|p| p.1).collect();
+            assert_eq!(got, want, "case {case}: len {len}, k {k}, skip {skip}");
+        }
     }
 }
