@@ -152,6 +152,7 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
         fx,
         fy,
         clip_grad: Some(1.0),
+        image_lr_gain: 50.0,
     };
     let state = RunState {
         iteration: 3,

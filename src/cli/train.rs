@@ -13,7 +13,7 @@ use georef::train::init::initialize;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
 use georef::train::run::{last_dir, run as run_training, RunOptions};
-use georef::train::trainer::{HeldOut, Inference, StepSampling, TrainConfig};
+use georef::train::trainer::{apply_lr_gains, HeldOut, Inference, StepSampling, TrainConfig};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -48,6 +48,10 @@ pub struct Args {
     /// Clip the gradient to this global L2 norm (0: no clipping).
     #[arg(long, default_value_t = 1.0)]
     clip_grad: f64,
+    /// Learning-rate factor of the translation head's (vx, vy) outputs, which are in
+    /// pixels: without it they need thousands of iterations to reach their range.
+    #[arg(long, default_value_t = 50.0)]
+    image_lr_gain: f64,
     /// Flat learning rate (AdamW).
     #[arg(long, default_value_t = 5e-4)]
     lr: f64,
@@ -139,6 +143,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         fx: camera.fx,
         fy: camera.fy,
         clip_grad: (args.clip_grad > 0.0).then_some(args.clip_grad),
+        image_lr_gain: args.image_lr_gain,
     };
     let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let library = ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?;
@@ -176,6 +181,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         RunState { iteration: 0, train: fresh, best_score: f64::INFINITY, best_iteration: 0, last_eval: None, wall_s: 0.0 }
     };
     let cfg = &state.train;
+    apply_lr_gains(&mut opt, cfg)?;
     let scene = |seed: u64| SceneConfig { split: Split::Train, seed, max_points: args.max_points, ..SceneConfig::default() };
     let source = SceneSource::new(SceneGenerator::new(&library, scene(cfg.seed))?, args.pool_frames)?;
     let held = HeldOut::new(held_out_objects(&scene(cfg.seed ^ HELD_OUT_SEED), &library, args.held_out_frames)?, cfg.seed);

@@ -33,6 +33,8 @@ struct Slot {
     var: Var,
     m: Tensor,
     v: Tensor,
+    /// A per-element learning-rate factor (broadcast to the variable), if any.
+    gain: Option<Tensor>,
 }
 
 /// AdamW over named variables (a `VarMap`'s contents), with save/load of its state.
@@ -53,10 +55,24 @@ impl AdamW {
             .map(|(name, var)| {
                 let m = var.as_tensor().zeros_like()?;
                 let v = var.as_tensor().zeros_like()?;
-                Ok(Slot { name, var, m, v })
+                Ok(Slot { name, var, m, v, gain: None })
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(AdamW { cfg, slots, step: 0 })
+    }
+
+    /// Multiplies the learning rate of variable `name` element-wise by `gain` (broadcast
+    /// to its shape). For Adam this equals training `w / gain` instead of `w`: it lets an
+    /// output whose natural unit is large (pixels) move as fast as the others.
+    pub fn set_gain(&mut self, name: &str, gain: Tensor) -> Result<()> {
+        let slot = self
+            .slots
+            .iter_mut()
+            .find(|s| s.name == name)
+            .ok_or_else(|| candle_core::Error::Msg(format!("no variable `{name}` to set a learning-rate gain on")))?;
+        gain.broadcast_as(slot.var.as_tensor().shape())?;
+        slot.gain = Some(gain.to_dtype(slot.m.dtype())?.to_device(slot.var.as_tensor().device())?);
+        Ok(())
     }
 
     /// Updates taken so far.
@@ -112,7 +128,10 @@ impl AdamW {
             let g = (g.detach().to_dtype(s.m.dtype())? * scale)?;
             let m = ((&s.m * c.beta1)? + (&g * (1.0 - c.beta1))?)?;
             let v = ((&s.v * c.beta2)? + (g.sqr()? * (1.0 - c.beta2))?)?;
-            let upd = (m.affine(1.0 / bc1, 0.0)? / (v.affine(1.0 / bc2, 0.0)?.sqrt()? + c.eps)?)?;
+            let mut upd = (m.affine(1.0 / bc1, 0.0)? / (v.affine(1.0 / bc2, 0.0)?.sqrt()? + c.eps)?)?;
+            if let Some(gain) = &s.gain {
+                upd = upd.broadcast_mul(gain)?;
+            }
             let theta = s.var.as_tensor();
             let decayed = (theta * (1.0 - lr * c.weight_decay))?;
             s.var.set(&(decayed - (upd * lr)?)?)?;

@@ -58,6 +58,29 @@ pub struct TrainConfig {
     /// (`None`: no clipping; runs saved before the option existed had none).
     #[serde(default)]
     pub clip_grad: Option<f64>,
+    /// Learning-rate factor of the translation head's image-space outputs (vx, vy, in
+    /// pixels), whose useful range is about a hundred times that of every other output.
+    #[serde(default = "unit_gain")]
+    pub image_lr_gain: f64,
+}
+
+fn unit_gain() -> f64 {
+    1.0
+}
+
+/// The translation head's output conv, whose first two rows give (vx, vy).
+const IMAGE_OUTPUTS: [&str; 2] = ["ts_head.head_t.neck.0.weight", "ts_head.head_t.neck.0.bias"];
+
+/// Applies `cfg.image_lr_gain` to the rows of the translation head that output (vx, vy).
+pub fn apply_lr_gains(opt: &mut AdamW, cfg: &TrainConfig) -> candle_core::Result<()> {
+    if cfg.image_lr_gain == 1.0 {
+        return Ok(());
+    }
+    let g = cfg.image_lr_gain as f32;
+    let dev = Device::Cpu;
+    // neck.0.weight is (3, D, 1) and its bias (3): the gain varies along the first axis.
+    opt.set_gain(IMAGE_OUTPUTS[0], Tensor::new(&[g, g, 1.0], &dev)?.reshape((3, 1, 1))?)?;
+    opt.set_gain(IMAGE_OUTPUTS[1], Tensor::new(&[g, g, 1.0], &dev)?)
 }
 
 /// Which refinement steps of an iteration carry gradients.
