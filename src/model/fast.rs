@@ -8,7 +8,7 @@ use super::conv::Pointwise;
 use super::georef::Net;
 use super::head::Head;
 use super::hs_layer::HsLayerParams;
-use super::kernels::{self, gemm, Graph, Mat, MatMut};
+use super::kernels::{self, gemm, gemm_serial, Graph, Mat, MatMut};
 use super::knn;
 use super::lat::identity_flat;
 use candle_core::Result;
@@ -40,22 +40,36 @@ impl Dense {
     }
 
     /// `max over each cloud's n rows of (x · W) + bias`, computed block by block so the
-    /// (rows × out) product is never stored: (clouds × out).
+    /// (rows × out) product is never stored: (clouds × out). Blocks of all clouds run in
+    /// parallel, each as one single-threaded product: fewer, larger tasks than splitting
+    /// every block's product across threads.
     fn apply_max(&self, x: &[f32], clouds: usize, n: usize) -> Vec<f32> {
         let co = self.c_out;
+        let blocks_per_cloud = n.div_ceil(POOL_BLOCK);
+        let partial: Vec<Vec<f32>> = (0..clouds * blocks_per_cloud)
+            .into_par_iter()
+            .map_init(
+                || vec![0f32; POOL_BLOCK * co],
+                |scratch, task| {
+                    let (cl, r0) = (task / blocks_per_cloud, (task % blocks_per_cloud) * POOL_BLOCK);
+                    let m = POOL_BLOCK.min(n - r0);
+                    let xs = &x[(cl * n + r0) * self.c_in..(cl * n + r0 + m) * self.c_in];
+                    gemm_serial(MatMut::new(scratch, m, co, co as isize), Mat::rows(xs, m, self.c_in), Mat::rows(&self.wt, self.c_in, co));
+                    let mut best = scratch[..co].to_vec();
+                    for row in scratch[co..m * co].chunks(co) {
+                        best.iter_mut().zip(row).for_each(|(a, &v)| *a = a.max(v));
+                    }
+                    best
+                },
+            )
+            .collect();
         let mut out = vec![f32::NEG_INFINITY; clouds * co];
-        let mut scratch = vec![0f32; POOL_BLOCK * co];
-        for cl in 0..clouds {
-            let o = &mut out[cl * co..(cl + 1) * co];
-            for r0 in (0..n).step_by(POOL_BLOCK) {
-                let m = POOL_BLOCK.min(n - r0);
-                let xs = &x[(cl * n + r0) * self.c_in..(cl * n + r0 + m) * self.c_in];
-                gemm(MatMut::new(&mut scratch, m, co, co as isize), Mat::rows(xs, m, self.c_in), Mat::rows(&self.wt, self.c_in, co), false);
-                for row in scratch[..m * co].chunks(co) {
-                    o.iter_mut().zip(row).for_each(|(a, &v)| *a = a.max(v));
-                }
-            }
-            if let Some(b) = &self.bias {
+        for (task, best) in partial.iter().enumerate() {
+            let o = &mut out[(task / blocks_per_cloud) * co..(task / blocks_per_cloud + 1) * co];
+            o.iter_mut().zip(best).for_each(|(a, &v)| *a = a.max(v));
+        }
+        if let Some(b) = &self.bias {
+            for o in out.chunks_mut(co) {
                 o.iter_mut().zip(b).for_each(|(a, &bv)| *a += bv);
             }
         }

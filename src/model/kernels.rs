@@ -55,6 +55,15 @@ impl<'a> MatMut<'a> {
 
 /// `dst = a · b`, or `dst += a · b` when `accumulate`; multi-threaded for large products.
 pub fn gemm(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
+    let par = if dst.rows * dst.cols * a.cols >= 1 << 18 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    gemm_with(dst, a, b, accumulate, par)
+}
+
+fn gemm_with(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: gemm::Parallelism) {
     assert!(a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows, "gemm shape mismatch");
     let (m, n, k) = (dst.rows, dst.cols, a.cols);
     if m == 0 || n == 0 {
@@ -68,11 +77,6 @@ pub fn gemm(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
         }
         return;
     }
-    let par = if m * n * k >= 1 << 18 {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
     // SAFETY: the views' constructors checked that every addressed element lies inside its
     // buffer, `dst` is borrowed mutably and cannot alias `a` or `b`.
     unsafe {
@@ -98,6 +102,11 @@ pub fn gemm(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
             par,
         );
     }
+}
+
+/// `dst = a · b` on the calling thread, for callers that already run in parallel.
+pub fn gemm_serial(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>) {
+    gemm_with(dst, a, b, false, gemm::Parallelism::None)
 }
 
 /// `y = x · wt + bias` for row-major `x` (rows × k) and `wt` (k × n), optionally ReLU.
