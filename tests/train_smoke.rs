@@ -152,7 +152,7 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
         fx,
         fy,
         clip_grad: Some(1.0),
-        image_lr_gain: 50.0,
+        output_gains: georef::train::trainer::OutputGains { xy: 50.0, z: 0.2, size: 0.2 },
     };
     let state = RunState {
         iteration: 3,

@@ -13,7 +13,7 @@ use georef::train::init::initialize;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
 use georef::train::run::{last_dir, run as run_training, RunOptions};
-use georef::train::trainer::{apply_lr_gains, HeldOut, Inference, StepSampling, TrainConfig};
+use georef::train::trainer::{apply_lr_gains, HeldOut, Inference, OutputGains, StepSampling, TrainConfig};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -48,10 +48,16 @@ pub struct Args {
     /// Clip the gradient to this global L2 norm (0: no clipping).
     #[arg(long, default_value_t = 1.0)]
     clip_grad: f64,
-    /// Learning-rate factor of the translation head's (vx, vy) outputs, which are in
-    /// pixels: without it they need thousands of iterations to reach their range.
+    /// Learning-rate factor of the translation head's (vx, vy) outputs, in pixels:
+    /// without it they need thousands of iterations to reach their range.
     #[arg(long, default_value_t = 50.0)]
-    image_lr_gain: f64,
+    lr_gain_xy: f64,
+    /// Learning-rate factor of the translation head's depth-ratio output `vz`.
+    #[arg(long, default_value_t = 0.2)]
+    lr_gain_z: f64,
+    /// Learning-rate factor of the size head's outputs (metres).
+    #[arg(long, default_value_t = 0.2)]
+    lr_gain_size: f64,
     /// Flat learning rate (AdamW).
     #[arg(long, default_value_t = 5e-4)]
     lr: f64,
@@ -143,7 +149,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         fx: camera.fx,
         fy: camera.fy,
         clip_grad: (args.clip_grad > 0.0).then_some(args.clip_grad),
-        image_lr_gain: args.image_lr_gain,
+        output_gains: OutputGains { xy: args.lr_gain_xy, z: args.lr_gain_z, size: args.lr_gain_size },
     };
     let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let library = ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?;

@@ -58,29 +58,49 @@ pub struct TrainConfig {
     /// (`None`: no clipping; runs saved before the option existed had none).
     #[serde(default)]
     pub clip_grad: Option<f64>,
-    /// Learning-rate factor of the translation head's image-space outputs (vx, vy, in
-    /// pixels), whose useful range is about a hundred times that of every other output.
-    #[serde(default = "unit_gain")]
-    pub image_lr_gain: f64,
+    /// Learning-rate factors of the heads' output rows (see [`OutputGains`]).
+    #[serde(default)]
+    pub output_gains: OutputGains,
 }
 
-fn unit_gain() -> f64 {
-    1.0
+/// Learning-rate factors for the rows of the heads' output convs.
+///
+/// Adam moves every weight by about the learning rate per step, so an output moves by
+/// about `lr · Σ|activation|` whatever its unit. The outputs' useful ranges differ a
+/// hundredfold: (vx, vy) are pixels (tens), `vz` a depth ratio near 1 (±0.05), `Δs`
+/// metres (±0.03), rot6d entries (±0.3). A factor per output puts each on its own scale;
+/// for Adam it equals training `w / factor` instead of `w`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OutputGains {
+    /// `ts_head.head_t` rows x and y.
+    pub xy: f64,
+    /// `ts_head.head_t` row z.
+    pub z: f64,
+    /// `ts_head.head_s`, all rows.
+    pub size: f64,
 }
 
-/// The translation head's output conv, whose first two rows give (vx, vy).
-const IMAGE_OUTPUTS: [&str; 2] = ["ts_head.head_t.neck.0.weight", "ts_head.head_t.neck.0.bias"];
-
-/// Applies `cfg.image_lr_gain` to the rows of the translation head that output (vx, vy).
-pub fn apply_lr_gains(opt: &mut AdamW, cfg: &TrainConfig) -> candle_core::Result<()> {
-    if cfg.image_lr_gain == 1.0 {
-        return Ok(());
+impl Default for OutputGains {
+    /// No scaling (runs saved before the option existed).
+    fn default() -> Self {
+        OutputGains { xy: 1.0, z: 1.0, size: 1.0 }
     }
-    let g = cfg.image_lr_gain as f32;
+}
+
+/// Applies `cfg.output_gains` to the output convs of the translation and size heads.
+pub fn apply_lr_gains(opt: &mut AdamW, cfg: &TrainConfig) -> candle_core::Result<()> {
+    let g = cfg.output_gains;
     let dev = Device::Cpu;
-    // neck.0.weight is (3, D, 1) and its bias (3): the gain varies along the first axis.
-    opt.set_gain(IMAGE_OUTPUTS[0], Tensor::new(&[g, g, 1.0], &dev)?.reshape((3, 1, 1))?)?;
-    opt.set_gain(IMAGE_OUTPUTS[1], Tensor::new(&[g, g, 1.0], &dev)?)
+    let rows = |r: [f64; 3]| -> candle_core::Result<Tensor> { Tensor::new(&[r[0] as f32, r[1] as f32, r[2] as f32], &dev) };
+    for (head, r) in [("ts_head.head_t", [g.xy, g.xy, g.z]), ("ts_head.head_s", [g.size; 3])] {
+        if r == [1.0; 3] {
+            continue;
+        }
+        // neck.0.weight is (3, D, 1) and its bias (3): the factor varies along the first axis.
+        opt.set_gain(&format!("{head}.neck.0.weight"), rows(r)?.reshape((3, 1, 1))?)?;
+        opt.set_gain(&format!("{head}.neck.0.bias"), rows(r)?)?;
+    }
+    Ok(())
 }
 
 /// Which refinement steps of an iteration carry gradients.
