@@ -382,54 +382,46 @@ impl FastNet {
         FastOut { rot6d, dt, ds, features: feats }
     }
 
-    /// Two heads that see the same point features `f` (rows × d): their first convs run as
-    /// one gemm. Returns each head's B × 3 output.
+    /// Two heads that see the same point features `f` (rows × d), one per thread: each
+    /// runs its products single-threaded, which keeps its activations in that core's
+    /// cache and avoids a fork-join inside every product. Returns each head's B × 3 output.
     fn head_pair(&self, heads: [&FastHead; 2], f: &[f32], g: &[f32], size: &[f32], batch: usize) -> [Vec<f32>; 2] {
+        let (a, b) = rayon::join(|| self.head(heads[0], f, g, size, batch), || self.head(heads[1], f, g, size, batch));
+        [a, b]
+    }
+
+    /// One head: B × 3.
+    fn head(&self, h: &FastHead, f: &[f32], g: &[f32], size: &[f32], batch: usize) -> Vec<f32> {
         let cfg = &self.cfg;
         let (n, d, hd) = (cfg.num_points, cfg.hs_conv_1, cfg.head_dim);
         let clouds = 2 * batch;
         let rows = clouds * n;
-        let w2 = 2 * hd;
-        let biases = heads.map(|h| h.first_bias(g, size, clouds, cfg.conv4, hd));
-        let mut w_point = vec![0f32; d * w2];
-        for (r, row) in w_point.chunks_mut(w2).enumerate() {
-            row[..hd].copy_from_slice(&heads[0].w_point[r * hd..(r + 1) * hd]);
-            row[hd..].copy_from_slice(&heads[1].w_point[r * hd..(r + 1) * hd]);
-        }
         // Biases are not added to the rows: GroupNorm takes them into account.
-        let mut y0 = vec![0f32; rows * w2];
-        gemm(MatMut::new(&mut y0, rows, w2, w2 as isize), Mat::rows(f, rows, d), Mat::rows(&w_point, d, w2), false);
-        let mut y1 = vec![0f32; rows * w2];
-        for (hi, h) in heads.iter().enumerate() {
-            let (gw, gb) = &h.gn[0];
-            kernels::group_norm_gelu(&mut y0, w2, hi * hd, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &biases[hi]);
-            gemm(
-                MatMut::new(&mut y1[hi * hd..], rows, hd, w2 as isize),
-                Mat::new(&y0[hi * hd..], rows, hd, w2 as isize, 1),
-                Mat::rows(&h.conv3.wt, hd, hd),
-                false,
-            );
-            let b3 = h.conv3.bias.as_deref().expect("head convs have a bias");
-            let b3_per_cloud: Vec<f32> = b3.iter().copied().cycle().take(clouds * hd).collect();
-            let (gw, gb) = &h.gn[1];
-            kernels::group_norm_gelu(&mut y1, w2, hi * hd, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &b3_per_cloud);
-        }
-        let mut out = [vec![0f32; batch * 3], vec![0f32; batch * 3]];
-        for (hi, h) in heads.iter().enumerate() {
-            let wsum: f64 = h.conv_p_w.iter().map(|&w| w as f64).sum();
-            for bi in 0..batch {
-                // conv_p(neck(a)) = W_neck · (Σ_j w_j a_j) + b_neck Σ_j w_j + b_p.
-                let mut z = vec![0f64; hd];
-                for (j, &wj) in h.conv_p_w.iter().enumerate() {
-                    let r = if j < n { bi * n + j } else { (batch + bi) * n + j - n };
-                    let a = &y1[r * w2 + hi * hd..r * w2 + (hi + 1) * hd];
-                    z.iter_mut().zip(a).for_each(|(zc, &av)| *zc += wj as f64 * av as f64);
-                }
-                for kk in 0..3 {
-                    let wn = &h.neck_w[kk * hd..(kk + 1) * hd];
-                    let dot: f64 = wn.iter().zip(&z).map(|(&w, &zc)| w as f64 * zc).sum();
-                    out[hi][bi * 3 + kk] = (dot + h.neck_b[kk] as f64 * wsum + h.conv_p_b as f64) as f32;
-                }
+        let bias0 = h.first_bias(g, size, clouds, cfg.conv4, hd);
+        let mut y0 = vec![0f32; rows * hd];
+        gemm_serial(MatMut::new(&mut y0, rows, hd, hd as isize), Mat::rows(f, rows, d), Mat::rows(&h.w_point, d, hd));
+        let (gw, gb) = &h.gn[0];
+        kernels::group_norm_gelu(&mut y0, hd, 0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &bias0);
+        let mut y1 = vec![0f32; rows * hd];
+        gemm_serial(MatMut::new(&mut y1, rows, hd, hd as isize), Mat::rows(&y0, rows, hd), Mat::rows(&h.conv3.wt, hd, hd));
+        let b3 = h.conv3.bias.as_deref().expect("head convs have a bias");
+        let b3_per_cloud: Vec<f32> = b3.iter().copied().cycle().take(clouds * hd).collect();
+        let (gw, gb) = &h.gn[1];
+        kernels::group_norm_gelu(&mut y1, hd, 0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &b3_per_cloud);
+        let mut out = vec![0f32; batch * 3];
+        let wsum: f64 = h.conv_p_w.iter().map(|&w| w as f64).sum();
+        for bi in 0..batch {
+            // conv_p(neck(a)) = W_neck · (Σ_j w_j a_j) + b_neck Σ_j w_j + b_p.
+            let mut z = vec![0f64; hd];
+            for (j, &wj) in h.conv_p_w.iter().enumerate() {
+                let r = if j < n { bi * n + j } else { (batch + bi) * n + j - n };
+                let a = &y1[r * hd..(r + 1) * hd];
+                z.iter_mut().zip(a).for_each(|(zc, &av)| *zc += wj as f64 * av as f64);
+            }
+            for kk in 0..3 {
+                let wn = &h.neck_w[kk * hd..(kk + 1) * hd];
+                let dot: f64 = wn.iter().zip(&z).map(|(&w, &zc)| w as f64 * zc).sum();
+                out[bi * 3 + kk] = (dot + h.neck_b[kk] as f64 * wsum + h.conv_p_b as f64) as f32;
             }
         }
         out
