@@ -106,7 +106,7 @@ impl ParamTable {
             spec("model_path", "Network weights (safetensors, config JSON beside it); setting it reloads the network.",
                 Kind::Path, false, String(DEFAULT_MODEL.into())),
             spec("num_points", "Observed and prior points per detection; fixed by the network's config, checked at start-up.",
-                Kind::Integer { min: 16, max: 4096 }, true, Integer(256)),
+                Kind::Integer { min: 16, max: 4096 }, true, Integer(128)),
             spec("max_batch", "Most detections refined in one network call; larger frames are split.",
                 Kind::Integer { min: 1, max: 256 }, false, Integer(16)),
             spec("queue_depth", "Paired frames that may wait for the worker.",
