@@ -107,7 +107,7 @@ pub struct Args {
 }
 
 /// The held-out set's seed offset from the run seed: far from any training frame.
-const HELD_OUT_SEED: u64 = 0x4e1d_0u64;
+const HELD_OUT_SEED: u64 = 0x4_e1d0;
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -126,7 +126,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.batch == 0 || args.iterations == 0 || args.steps == 0 {
         bail!("--batch, --iterations and --steps must be positive");
     }
-    if !(args.lr.is_finite() && args.lr > 0.0) || !(0.0..=1.0).contains(&args.anneal_start) {
+    let lr_ok = args.lr.is_finite() && args.lr > 0.0;
+    if !lr_ok || !(0.0..=1.0).contains(&args.anneal_start) {
         bail!("--lr must be positive and --anneal-start in [0, 1]");
     }
     let camera = Camera::REAL275;

@@ -172,7 +172,7 @@ impl Config {
                 self.neighbors, self.num_points
             )));
         }
-        if self.head_dim % self.head_groups != 0 {
+        if !self.head_dim.is_multiple_of(self.head_groups) {
             return Err(ConfigError::Invalid(format!(
                 "head_dim ({}) is not divisible by head_groups ({})",
                 self.head_dim, self.head_groups

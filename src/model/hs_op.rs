@@ -29,7 +29,7 @@ impl HsGraph {
     /// Vertices `v` (rows × 3, `n` per cloud) and cloud-local neighbours (rows × k).
     pub fn new(v: Arc<Vec<f32>>, nbr: Arc<Vec<u32>>, n: usize, k: usize) -> Result<Self> {
         let rows = v.len() / 3;
-        if v.len() != rows * 3 || rows % n.max(1) != 0 || nbr.len() != rows * k || nbr.iter().any(|&j| j as usize >= n) {
+        if v.len() != rows * 3 || !rows.is_multiple_of(n.max(1)) || nbr.len() != rows * k || nbr.iter().any(|&j| j as usize >= n) {
             candle_core::bail!("HS graph: {} coordinates, {} neighbour entries, {n} points per cloud, k {k}", v.len(), nbr.len());
         }
         Ok(HsGraph { v, nbr, n, k })

@@ -159,6 +159,7 @@ pub fn hs_aggregate(g: Graph<'_>, dirs: &[f32], c: usize, s: usize, y: Option<&[
 }
 
 #[inline]
+#[allow(clippy::too_many_arguments)]
 fn hs_row(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx512f") {
@@ -177,12 +178,14 @@ fn hs_row(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
 unsafe fn hs_row_avx512(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
     hs_row_generic::<true>(g, i, dirs, c, s, y, acc, out)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
 unsafe fn hs_row_avx2(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
     hs_row_generic::<true>(g, i, dirs, c, s, y, acc, out)
 }
@@ -198,6 +201,7 @@ fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
 }
 
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn hs_row_generic<const FMA: bool>(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
     let sc = s * c;
     let base = (i / g.n) * g.n;
@@ -412,11 +416,11 @@ mod tests {
     fn erf_and_exp_are_accurate() {
         let mut worst_erf = 0f64;
         let mut worst_exp = 0f64;
-        for i in -4000..=4000 {
+        for i in -4000i32..=4000 {
             let x = i as f64 * 0.002;
             let e = candle_core::cpu::erf::erf_f64(x);
             worst_erf = worst_erf.max((erf::<false>(x as f32) as f64 - e).abs()).max((erf::<true>(x as f32) as f64 - e).abs());
-            let z = (-((i as i32).abs() as f64) * 0.02) as f32;
+            let z = (-(i.abs() as f64) * 0.02) as f32;
             let ez = (z as f64).exp();
             worst_exp = worst_exp.max(((exp_nonpositive::<false>(z) as f64 - ez) / ez).abs()).max(((exp_nonpositive::<true>(z) as f64 - ez) / ez).abs());
         }

@@ -57,6 +57,7 @@ pub enum BatchError {
 /// Builds a batch: each sample is augmented (training) or not (evaluation), gets an
 /// initial pose around its ground truth, and N points ball-sampled around that
 /// initial pose exactly as the refiner does at test time.
+#[allow(clippy::too_many_arguments)]
 pub fn make_batch<R: Rng + ?Sized>(
     samples: &[Sample],
     initial: Option<&[PoseEstimate]>,

@@ -56,7 +56,7 @@ pub struct LossValues {
 impl StepLoss {
     /// The values as f64 (reads the scalars back from the device).
     pub fn values(&self) -> Result<LossValues> {
-        let f = |t: &Tensor| -> Result<f64> { Ok(t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?) };
+        let f = |t: &Tensor| -> Result<f64> { t.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>() };
         Ok(LossValues {
             point: f(&self.point)?,
             rot: f(&self.rot)?,

@@ -8,6 +8,9 @@ use crate::model::HeadOutputs;
 use candle_core::{DType, Device, Result, Tensor, D};
 use nalgebra::{Matrix3, Vector3};
 
+/// One pose as nalgebra values: rotation, translation, size.
+pub type RotTransSize = (Matrix3<f64>, Vector3<f64>, Vector3<f64>);
+
 /// A batch of pose and size estimates as tensors (f32): `rotation` (B, 3, 3) with
 /// the object axes as columns, `translation` (B, 3) and `size` (B, 3) in metres.
 #[derive(Debug, Clone)]
@@ -56,7 +59,7 @@ impl PoseBatch {
     }
 
     /// Back to nalgebra (f64), one `(R, t, s)` per batch entry.
-    pub fn to_nalgebra(&self) -> Result<Vec<(Matrix3<f64>, Vector3<f64>, Vector3<f64>)>> {
+    pub fn to_nalgebra(&self) -> Result<Vec<RotTransSize>> {
         let r = self.rotation.to_dtype(DType::F32)?.to_vec3::<f32>()?;
         let t = self.translation.to_dtype(DType::F32)?.to_vec2::<f32>()?;
         let s = self.size.to_dtype(DType::F32)?.to_vec2::<f32>()?;

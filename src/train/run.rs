@@ -140,7 +140,7 @@ pub fn run<N: Network, E: Network, C: serde::Serialize>(
             lastv.trans_xy + lastv.trans_z,
             lastv.size
         ));
-        if state.iteration % opts.log_every.max(1) == 0 || state.iteration == cfg.iterations {
+        if state.iteration.is_multiple_of(opts.log_every.max(1)) || state.iteration == cfg.iterations {
             let loss: Vec<LossValues> = window
                 .iter()
                 .map(|w| {

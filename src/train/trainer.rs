@@ -285,6 +285,7 @@ pub fn pose_errors(est: &PoseEstimate, gt: &PoseEstimate, symmetric: bool) -> (f
 }
 
 /// Evaluates `net` on the held-out set (no augmentation) in chunks of `chunk`.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate<N: Network + ?Sized>(
     net: &N,
     held: &HeldOut,
