@@ -260,4 +260,30 @@ mod tests {
         let b = other.slots[0].v.to_vec1::<f32>().unwrap();
         assert_eq!(a, b);
     }
+
+    #[test]
+    fn gains_scale_the_step_and_a_nan_gradient_is_skipped() {
+        let dev = Device::Cpu;
+        let x = Var::new(&[1f32, 1.0, 1.0], &dev).unwrap();
+        let mut vars = HashMap::new();
+        vars.insert("x".to_string(), x.clone());
+        let mut opt = AdamW::new(vars, AdamWConfig::default()).unwrap();
+        opt.set_gain("x", Tensor::new(&[50f32, 1.0, 0.2], &dev).unwrap()).unwrap();
+        assert!(opt.set_gain("y", Tensor::new(&[1f32], &dev).unwrap()).is_err());
+        assert!(opt.set_gain("x", Tensor::new(&[1f32, 2.0], &dev).unwrap()).is_err());
+        // The same gradient on every entry: Adam's first step is lr·gain per entry.
+        let loss = x.as_tensor().sum_all().unwrap();
+        opt.step_clipped(&loss.backward().unwrap(), 1e-3, Some(1.0)).unwrap();
+        let v = x.as_tensor().to_vec1::<f32>().unwrap();
+        let moved: Vec<f32> = v.iter().map(|a| 1.0 - a).collect();
+        for (m, want) in moved.iter().zip([0.05f32, 1e-3, 2e-4]) {
+            assert!((m - want).abs() < 1e-3 * want, "{moved:?}");
+        }
+        // A non-finite gradient leaves the variables and the moments alone.
+        let before = x.as_tensor().to_vec1::<f32>().unwrap();
+        let nan = (x.as_tensor().sum_all().unwrap() * f64::NAN).unwrap();
+        opt.step_clipped(&nan.backward().unwrap(), 1e-3, Some(1.0)).unwrap();
+        assert_eq!(x.as_tensor().to_vec1::<f32>().unwrap(), before);
+        assert!(opt.slots[0].m.to_vec1::<f32>().unwrap().iter().all(|m| m.is_finite()));
+    }
 }
