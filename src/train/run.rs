@@ -62,6 +62,7 @@ pub fn run<N: Network, E: Network, C: serde::Serialize>(
 ) -> anyhow::Result<RunState> {
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let log_path = opts.out.join("log.jsonl");
+    log::truncate_after(&log_path, state.iteration).with_context(|| format!("trimming {}", log_path.display()))?;
     let cfg = state.train.clone();
     let n = net.num_points();
     let bar = if opts.progress { ProgressBar::new(cfg.iterations) } else { ProgressBar::hidden() };
