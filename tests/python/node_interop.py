@@ -108,6 +108,10 @@ def main():
             time.sleep(0.1)
         else:
             raise SystemExit("no DDS match with the node within 20 s:\n" + open(log.name).read())
+        # Discovery is not symmetric: our writers seeing the node's readers does not mean
+        # the node's readers have matched our writers yet, and a volatile reader never gets
+        # what was written before its match. Give the node's side time to match too.
+        time.sleep(1.0)
 
         # The latest camera_info serves every frame: one ahead of the frames.
         w_info.write(m.camera_info(m.Header(stamp=m.Time(sec=99, nanosec=0), frame_id="camera")))
