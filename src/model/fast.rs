@@ -401,13 +401,13 @@ impl FastNet {
         let mut y0 = vec![0f32; rows * hd];
         gemm_serial(MatMut::new(&mut y0, rows, hd, hd as isize), Mat::rows(f, rows, d), Mat::rows(&h.w_point, d, hd));
         let (gw, gb) = &h.gn[0];
-        kernels::group_norm_gelu(&mut y0, hd, 0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &bias0);
+        kernels::group_norm_gelu(&mut y0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &bias0);
         let mut y1 = vec![0f32; rows * hd];
         gemm_serial(MatMut::new(&mut y1, rows, hd, hd as isize), Mat::rows(&y0, rows, hd), Mat::rows(&h.conv3.wt, hd, hd));
         let b3 = h.conv3.bias.as_deref().expect("head convs have a bias");
         let b3_per_cloud: Vec<f32> = b3.iter().copied().cycle().take(clouds * hd).collect();
         let (gw, gb) = &h.gn[1];
-        kernels::group_norm_gelu(&mut y1, hd, 0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &b3_per_cloud);
+        kernels::group_norm_gelu(&mut y1, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &b3_per_cloud);
         let mut out = vec![0f32; batch * 3];
         let wsum: f64 = h.conv_p_w.iter().map(|&w| w as f64).sum();
         for bi in 0..batch {

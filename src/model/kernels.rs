@@ -276,14 +276,14 @@ pub fn orl_global(g: Graph<'_>, f0: &[f32], c: usize) -> Vec<f32> {
 }
 
 /// GroupNorm (per detection, over its two clouds' rows) followed by the erf GELU, in
-/// place on columns `col0..col0 + d` of `x` (row stride `ld`), of `x + bias`: `bias`
+/// place on `x` (rows × d), of `x + bias`: `bias`
 /// (clouds × d) is a per-cloud channel offset that the statistics and the affine step
 /// take into account, so the caller need not add it to every row first. Rows are
 /// grouped by cloud: detection b owns clouds b and `batch + b`, `n` rows each.
 #[allow(clippy::too_many_arguments)]
-pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize, bias: &[f32]) {
+pub fn group_norm_gelu(x: &mut [f32], d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize, bias: &[f32]) {
     let clouds = 2 * batch;
-    assert!(bias.len() == clouds * d && x.len() >= clouds * n * ld);
+    assert!(bias.len() == clouds * d && x.len() == clouds * n * d);
     let cg = d / groups;
     // Per-cloud channel sums of x itself; the bias enters in closed form below.
     let x_ro: &[f32] = x;
@@ -293,7 +293,7 @@ pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: 
             let mut sum = vec![0f64; d];
             let mut sq = vec![0f64; d];
             for r in cl * n..(cl + 1) * n {
-                let row = &x_ro[r * ld + col0..r * ld + col0 + d];
+                let row = &x_ro[r * d..(r + 1) * d];
                 for ((s, q), &v) in sum.iter_mut().zip(sq.iter_mut()).zip(row) {
                     *s += v as f64;
                     *q += (v as f64) * (v as f64);
@@ -331,10 +331,10 @@ pub fn group_norm_gelu(x: &mut [f32], ld: usize, col0: usize, d: usize, groups: 
         }
     }
     const ROWS: usize = 16;
-    x[..clouds * n * ld].par_chunks_mut(ld * ROWS).enumerate().for_each(|(blk, rows)| {
-        for (r, row) in rows.chunks_mut(ld).enumerate() {
+    x.par_chunks_mut(d * ROWS).enumerate().for_each(|(blk, rows)| {
+        for (r, row) in rows.chunks_mut(d).enumerate() {
             let cl = (blk * ROWS + r) / n;
-            gelu_affine_row(&mut row[col0..col0 + d], &affine[cl * d..(cl + 1) * d]);
+            gelu_affine_row(row, &affine[cl * d..(cl + 1) * d]);
         }
     });
 }
