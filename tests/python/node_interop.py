@@ -94,8 +94,12 @@ def main():
         w_info = DataWriter(dp, Topic(dp, "rt/camera/camera_info", m.CameraInfo), qos=qos)
         w_clouds = DataWriter(dp, Topic(dp, "rt/georef/object_clouds", m.ObjectCloudArray), qos=qos)
         w_dets = DataWriter(dp, Topic(dp, "rt/georef/detections", m.Detection3DArray), qos=qos)
-        r_refined = DataReader(dp, Topic(dp, "rt/georef/refined", m.Detection3DArray), qos=qos)
-        r_status = DataReader(dp, Topic(dp, "rt/georef/status", m.RefinementStatus), qos=qos)
+        # Statuses come one per detection (12 here) on a keyless topic: a KeepLast(10)
+        # reader would overwrite the oldest before we take them. Keep them all.
+        in_qos = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepAll,
+                     Policy.Durability.Volatile)
+        r_refined = DataReader(dp, Topic(dp, "rt/georef/refined", m.Detection3DArray), qos=in_qos)
+        r_status = DataReader(dp, Topic(dp, "rt/georef/status", m.RefinementStatus), qos=in_qos)
 
         deadline = time.time() + 20
         writers, readers = (w_info, w_clouds, w_dets), (r_refined, r_status)
