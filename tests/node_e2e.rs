@@ -102,8 +102,10 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
     let node_log = d.join("node.log");
     let model_arg = format!("model_path:={}", model.display());
     // `all`: every frame is refined however slow this machine is, as replay does.
-    let mut node = ChildGuard::georef(
+    // Debug: the worker logs every frame it refines, for the failure message.
+    let mut node = ChildGuard::georef_env(
         &["node", "--params", "config/georef.yaml", "-p", &model_arg, "-p", "frame_policy:=all", "-p", "queue_depth:=10"],
+        &[("RUST_LOG", "info,georef::ros::node=debug,rustdds=warn,ros2_client=warn")],
         &node_log,
     );
     assert!(wait_for_log(&node_log, "inputs /camera/camera_info", Duration::from_secs(30)), "{}", std::fs::read_to_string(&node_log).unwrap());
@@ -118,10 +120,12 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
     for t in ["recording /georef/refined", "recording /georef/status"] {
         assert!(wait_for_log(&rec_log, t, Duration::from_secs(20)), "{}", std::fs::read_to_string(&rec_log).unwrap());
     }
-    // The recorder must have matched the node's publishers before the first refined
-    // frame goes out (volatile durability: anything earlier is lost); discovery can take
-    // a few SPDP rounds on a loaded machine.
-    std::thread::sleep(Duration::from_secs(3));
+    // The node's publishers must have matched the recorder before the first refined
+    // frame goes out (volatile durability: anything earlier is lost). The node logs its
+    // own side of each match, which is the side that decides.
+    for t in ["/georef/refined: 1 matched subscribers", "/georef/status: 1 matched subscribers"] {
+        assert!(wait_for_log(&node_log, t, Duration::from_secs(30)), "{}", std::fs::read_to_string(&node_log).unwrap());
+    }
 
     let play = Command::new(georef_bin())
         .current_dir(root())
@@ -132,7 +136,12 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
     assert!(play.status.success(), "play failed: {}", String::from_utf8_lossy(&play.stderr));
 
     if rec.wait(Duration::from_secs(60)) != Some(0) {
-        panic!("record did not finish:\n{}\nnode:\n{}", std::fs::read_to_string(&rec_log).unwrap(), std::fs::read_to_string(&node_log).unwrap());
+        panic!(
+            "record did not finish:\n{}\nplay:\n{}\nnode:\n{}",
+            std::fs::read_to_string(&rec_log).unwrap(),
+            String::from_utf8_lossy(&play.stderr),
+            std::fs::read_to_string(&node_log).unwrap()
+        );
     }
     let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
     assert_eq!(code, Some(0));

@@ -152,8 +152,10 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
         fx,
         fy,
         clip_grad: Some(1.0),
-        output_gains: georef::train::trainer::OutputGains { xy: 50.0, z: 0.2, size: 0.2 },
+        output_gains: georef::train::trainer::OutputGains { xy: 50.0, z: 0.2, size: 0.2, rot: 3.0 },
     };
+    // Every head's output conv takes its factor (an unknown name would be an error).
+    georef::train::trainer::apply_lr_gains(&mut opt, &train).unwrap();
     let state = RunState {
         iteration: 3,
         train,
@@ -171,6 +173,8 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
     let (mut vm2, net2, mut opt2) = fresh(&cfg, 99);
     let loaded = checkpoint::load(&ck, &mut vm2, Some(&mut opt2)).unwrap();
     assert_eq!(loaded, state);
+    // The factors are run settings: a resume applies them again, as `georef train` does.
+    georef::train::trainer::apply_lr_gains(&mut opt2, &loaded.train).unwrap();
     assert_eq!(opt2.step_count(), 3);
     assert_eq!(all_values(&vm), all_values(&vm2));
     let out = |n: &GeoRef| {

@@ -58,6 +58,13 @@ pub struct Args {
     /// Learning-rate factor of the size head's outputs (metres).
     #[arg(long, default_value_t = 0.2)]
     lr_gain_size: f64,
+    /// Learning-rate factor of the rotation heads' rot6d outputs.
+    #[arg(long, default_value_t = 1.0)]
+    lr_gain_rot: f64,
+    /// Start a new run from the weights of a checkpoint directory (`best/` or `last/`
+    /// of another run), with a fresh optimiser and schedule: fine-tuning.
+    #[arg(long, conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
     /// Flat learning rate (AdamW).
     #[arg(long, default_value_t = 5e-4)]
     lr: f64,
@@ -150,7 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         fx: camera.fx,
         fy: camera.fy,
         clip_grad: (args.clip_grad > 0.0).then_some(args.clip_grad),
-        output_gains: OutputGains { xy: args.lr_gain_xy, z: args.lr_gain_z, size: args.lr_gain_size },
+        output_gains: OutputGains { xy: args.lr_gain_xy, z: args.lr_gain_z, size: args.lr_gain_size, rot: args.lr_gain_rot },
     };
     let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let library = ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?;
@@ -184,7 +191,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if last_dir(&args.out).exists() {
             bail!("{} already holds a run; pass --resume or choose another --out", args.out.display());
         }
-        initialize(&varmap, args.seed)?;
+        match &args.init_from {
+            Some(dir) => {
+                let saved_cfg = Config::load(&dir.join(checkpoint::MODEL_CONFIG))
+                    .with_context(|| format!("reading the model config of {}", dir.display()))?;
+                if saved_cfg != model_cfg {
+                    bail!("{} holds another model config than --preset/--model-config", dir.display());
+                }
+                varmap
+                    .load(dir.join(checkpoint::WEIGHTS))
+                    .with_context(|| format!("loading the weights of {}", dir.display()))?;
+                tracing::info!(from = %dir.display(), "fine-tuning");
+            }
+            None => initialize(&varmap, args.seed)?,
+        }
         RunState { iteration: 0, train: fresh, best_score: f64::INFINITY, best_iteration: 0, last_eval: None, wall_s: 0.0 }
     };
     let cfg = &state.train;

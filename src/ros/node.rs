@@ -235,10 +235,23 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     let intake = intake_loop(&sub_info, &sub_clouds, &sub_dets, &queue, &params, &outputs, &stats);
     tokio::pin!(intake);
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
-    tokio::select! {
-        _ = &mut intake => {}
-        _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT: shutting down"),
-        _ = sigterm.recv() => tracing::info!("SIGTERM: shutting down"),
+    let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
+    let mut matches = MatchLog::default();
+    let mut watch = tokio::time::interval(Duration::from_millis(100));
+    loop {
+        tokio::select! {
+            _ = &mut intake => break,
+            _ = sigint.recv() => { tracing::info!("SIGINT: shutting down"); break }
+            _ = sigterm.recv() => { tracing::info!("SIGTERM: shutting down"); break }
+            _ = watch.tick() => matches.update([
+                (&topics.camera_info, "publishers", sub_info.get_publisher_count(&node)),
+                (&topics.object_clouds, "publishers", sub_clouds.get_publisher_count(&node)),
+                (&topics.detections, "publishers", sub_dets.get_publisher_count(&node)),
+                (&topics.refined, "subscribers", outputs.refined.get_subscription_count(&node)),
+                (&topics.status, "subscribers", outputs.status.get_subscription_count(&node)),
+                (&topics.markers, "subscribers", outputs.markers.get_subscription_count(&node)),
+            ]),
+        }
     }
     // Frames still waiting are dropped; the frame being refined may finish.
     let waiting = queue.drain();
@@ -256,6 +269,22 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     // Dropping the node (at return) stops the spinner task itself.
     drop(spinner_task);
     Ok(())
+}
+
+/// The matched peers of each input and output, logged when they change: DDS discovery
+/// is not symmetric (a peer may see us before we see it), so "matched" here is the
+/// node's own side, the one that decides whether a sample reaches us or them.
+#[derive(Default)]
+struct MatchLog(std::collections::HashMap<String, usize>);
+
+impl MatchLog {
+    fn update<'a>(&mut self, counts: impl IntoIterator<Item = (&'a String, &'static str, usize)>) {
+        for (topic, what, n) in counts {
+            if self.0.insert(topic.clone(), n).unwrap_or(0) != n {
+                tracing::info!("{topic}: {n} matched {what}");
+            }
+        }
+    }
 }
 
 /// A paired frame on its way to the worker, with the time its first message arrived.

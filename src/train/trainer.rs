@@ -78,21 +78,35 @@ pub struct OutputGains {
     pub z: f64,
     /// `ts_head.head_s`, all rows.
     pub size: f64,
+    /// `rot_head.rot_head_x` and `rot_head.rot_head_y`, all rows (runs saved before
+    /// the option existed had none).
+    #[serde(default = "no_gain")]
+    pub rot: f64,
+}
+
+fn no_gain() -> f64 {
+    1.0
 }
 
 impl Default for OutputGains {
     /// No scaling (runs saved before the option existed).
     fn default() -> Self {
-        OutputGains { xy: 1.0, z: 1.0, size: 1.0 }
+        OutputGains { xy: 1.0, z: 1.0, size: 1.0, rot: 1.0 }
     }
 }
 
-/// Applies `cfg.output_gains` to the output convs of the translation and size heads.
+/// Applies `cfg.output_gains` to the output convs of the heads.
 pub fn apply_lr_gains(opt: &mut AdamW, cfg: &TrainConfig) -> candle_core::Result<()> {
     let g = cfg.output_gains;
     let dev = Device::Cpu;
     let rows = |r: [f64; 3]| -> candle_core::Result<Tensor> { Tensor::new(&[r[0] as f32, r[1] as f32, r[2] as f32], &dev) };
-    for (head, r) in [("ts_head.head_t", [g.xy, g.xy, g.z]), ("ts_head.head_s", [g.size; 3])] {
+    let heads = [
+        ("ts_head.head_t", [g.xy, g.xy, g.z]),
+        ("ts_head.head_s", [g.size; 3]),
+        ("rot_head.rot_head_x", [g.rot; 3]),
+        ("rot_head.rot_head_y", [g.rot; 3]),
+    ];
+    for (head, r) in heads {
         if r == [1.0; 3] {
             continue;
         }
@@ -358,5 +372,16 @@ impl Network for crate::model::GeoRef {
 
     fn num_points(&self) -> usize {
         self.config().num_points()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::OutputGains;
+
+    #[test]
+    fn runs_saved_before_the_rotation_factor_read_as_no_rotation_factor() {
+        let old: OutputGains = serde_json::from_str(r#"{"xy": 50.0, "z": 0.2, "size": 0.2}"#).unwrap();
+        assert_eq!(old, OutputGains { xy: 50.0, z: 0.2, size: 0.2, rot: 1.0 });
     }
 }

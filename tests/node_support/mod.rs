@@ -48,9 +48,9 @@ impl ChildGuard {
         let err = std::fs::File::create(log).expect("log file");
         let child = Command::new(georef_bin())
             .args(args)
-            .envs(env.iter().copied())
             .current_dir(root())
             .env("RUST_LOG", "info,rustdds=warn,ros2_client=warn")
+            .envs(env.iter().copied())
             .stdout(Stdio::null())
             .stderr(err)
             .spawn()
