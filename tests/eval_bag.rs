@@ -168,23 +168,8 @@ fn metrics(out: &Output) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
-const NAMES: [&str; 12] = [
-    "iou25",
-    "iou50",
-    "iou75",
-    "5deg2cm",
-    "5deg5cm",
-    "10deg2cm",
-    "10deg5cm",
-    "10deg10cm",
-    "5deg",
-    "10deg",
-    "2cm",
-    "5cm",
-];
-
 fn assert_class(v: &Value, class: &str, want: [f64; 12]) {
-    for (name, w) in NAMES.iter().zip(want) {
+    for (name, w) in georef::eval::METRIC_NAMES.iter().zip(want) {
         let got = v["per_class"][class][name].as_f64().unwrap();
         assert!(
             (got - w).abs() < 1e-9,

@@ -72,21 +72,7 @@ fn converted_fixture_replays_and_scores() {
         "json".as_ref(),
     ]);
     let m: serde_json::Value = serde_json::from_str(&json).unwrap();
-    let keys = [
-        "iou25",
-        "iou50",
-        "iou75",
-        "5deg2cm",
-        "5deg5cm",
-        "10deg2cm",
-        "10deg5cm",
-        "10deg10cm",
-        "5deg",
-        "10deg",
-        "2cm",
-        "5cm",
-    ];
-    for (k, v) in keys.iter().zip(&initial) {
+    for (k, v) in georef::eval::METRIC_NAMES.iter().zip(&initial) {
         assert!(
             (m["mean"][k].as_f64().unwrap() - v).abs() < 0.051,
             "{k}: eval {} vs replay {v}",
