@@ -84,7 +84,8 @@ pub struct Args {
     /// per iteration (`one`, about a quarter of the cost).
     #[arg(long, value_enum, default_value = "all")]
     step_sampling: StepSampling,
-    /// Initial-pose noise: `widened` (covers SPD-like errors) or `release`.
+    /// Initial-pose noise: `widened` (covers SPD-like errors), `release`, or `rotation`
+    /// (the release's rotation noise, exact translation and size).
     #[arg(long, default_value = "widened")]
     noise: String,
     /// Frames in the training pool (train split; each rendered once, then cached).
@@ -128,7 +129,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let noise = match args.noise.as_str() {
         "widened" => InitNoise::widened(),
         "release" => InitNoise::release(),
-        other => bail!("unknown noise {other:?} (expected widened or release)"),
+        "rotation" => InitNoise::rotation_only(),
+        other => bail!("unknown noise {other:?} (expected widened, release or rotation)"),
     };
     if args.batch == 0 || args.iterations == 0 || args.steps == 0 {
         bail!("--batch, --iterations and --steps must be positive");

@@ -44,6 +44,17 @@ impl InitNoise {
         }
     }
 
+    /// The release's rotation widths with exact translation and size: isolates the
+    /// rotation correction (a curriculum's first stage, or a diagnosis).
+    pub fn rotation_only() -> InitNoise {
+        InitNoise {
+            trans_std_m: vec![0.0],
+            size_std_m: vec![0.0],
+            size_std_rel: vec![0.0],
+            ..InitNoise::release()
+        }
+    }
+
     /// The release's widths plus wider levels that cover SPD-like initial poses
     /// (rotation to 60° and beyond, translation to 5 cm, size ±20 %).
     pub fn widened() -> InitNoise {
@@ -216,6 +227,21 @@ mod tests {
             translation: Vector3::new(0.0, 0.0, 0.8),
             size: Vector3::new(0.1, 0.2, 0.1),
         }
+    }
+
+    #[test]
+    fn rotation_only_noise_keeps_translation_and_size_exact() {
+        let noise = InitNoise::rotation_only();
+        noise.validate().unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let g = gt();
+        let mut turned = 0;
+        for _ in 0..200 {
+            let e = noise.sample(&g, &mut rng);
+            assert_eq!((e.translation, e.size), (g.translation, g.size));
+            turned += (Rotation3::from_matrix_unchecked(e.rotation * g.rotation.transpose()).angle() > 1e-3) as usize;
+        }
+        assert!(turned > 190, "{turned} of 200 rotated");
     }
 
     #[test]
