@@ -41,6 +41,8 @@ fn process_cpu_time() -> Duration {
 }
 
 fn bench(c: &mut Criterion) {
+    // The allocator settings of the `georef` binary, so both report the same latency.
+    georef::memory::keep_freed_memory();
     let paper = GeoRef::load(&Config::paper(), &fixture("weights.safetensors"), &Device::Cpu).unwrap();
     let varmap = VarMap::new();
     let compact = GeoRef::from_varmap(&Config::compact(), &varmap, &Device::Cpu).unwrap();

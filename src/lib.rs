@@ -11,6 +11,7 @@ pub mod eval;
 pub mod frame;
 pub mod geometry;
 pub mod icp;
+pub mod memory;
 pub mod model;
 pub mod msgs;
 pub mod priors;

@@ -41,23 +41,8 @@ enum Command {
     Plot(cli::plot::Args),
 }
 
-/// Keeps freed memory in the process instead of handing it back to the kernel at once.
-/// A refinement allocates and frees megabyte-sized buffers in every layer; with glibc's
-/// defaults each one is mapped afresh and its pages faulted in again, which cost about
-/// a quarter of the paper preset's latency on two cores.
-#[cfg(all(target_os = "linux", target_env = "gnu"))]
-fn keep_freed_memory() {
-    // SAFETY: mallopt only changes two allocator thresholds; it runs before any other
-    // thread exists.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-    }
-}
-
 fn main() -> anyhow::Result<()> {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    keep_freed_memory();
+    georef::memory::keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
