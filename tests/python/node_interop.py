@@ -114,8 +114,15 @@ def main():
             raise SystemExit("no DDS match with the node within 20 s:\n" + open(log.name).read())
         # Discovery is not symmetric: our writers seeing the node's readers does not mean
         # the node's readers have matched our writers yet, and a volatile reader never gets
-        # what was written before its match. Give the node's side time to match too.
-        time.sleep(1.0)
+        # what was written before its match. Wait for the node to log its own side.
+        needed = [f"{t}: 1 matched {w}" for t, w in [
+            ("/camera/camera_info", "publishers"), ("/georef/object_clouds", "publishers"),
+            ("/georef/detections", "publishers"), ("/georef/refined", "subscribers"),
+            ("/georef/status", "subscribers")]]
+        while not all(n in open(log.name).read() for n in needed):
+            if time.time() > deadline:
+                raise SystemExit("the node did not match us within 20 s:\n" + open(log.name).read())
+            time.sleep(0.05)
 
         # The latest camera_info serves every frame: one ahead of the frames.
         w_info.write(m.camera_info(m.Header(stamp=m.Time(sec=99, nanosec=0), frame_id="camera")))
