@@ -14,7 +14,7 @@ use georef::train::data::is_symmetric;
 use georef::train::init::initialize;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
-use georef::train::trainer::{train_step, unroll, TrainConfig};
+use georef::train::trainer::{train_step, unroll, unroll_from, StepSampling, TrainConfig};
 use nalgebra::{Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -113,6 +113,28 @@ fn a_few_steps_on_a_tiny_batch_reduce_the_loss() {
     let (_, after, _) = unroll(&net, &b, 2, fx, fy).unwrap();
     let sum = |v: &[georef::train::loss::LossValues]| v.iter().map(|l| l.total).sum::<f64>();
     assert!(sum(&after) < 0.9 * sum(&before), "loss {:.4} -> {:.4}", sum(&before), sum(&after));
+}
+
+#[test]
+fn tail_sampling_back_propagates_the_drawn_step_and_every_later_one() {
+    let cfg = tiny();
+    let (vm, net, _) = fresh(&cfg, 13);
+    let b = batch(&cfg, 4);
+    let (fx, fy) = (Camera::REAL275.fx, Camera::REAL275.fy);
+    let (total, values, _) = unroll_from(&net, &b, 4, 2, fx, fy).unwrap();
+    let tail: f64 = values[2..].iter().map(|l| l.total).sum();
+    let got = total.to_scalar::<f32>().unwrap() as f64;
+    assert!((got - tail).abs() < 1e-4 * tail.max(1.0), "graph loss {got} vs steps 3-4 {tail}");
+    // The graph reaches the weights: a tail that dropped its steps would give no gradient.
+    let grads = total.backward().unwrap();
+    let data = vm.data().lock().unwrap();
+    let w = data.get("rot_head.rot_head_x.neck.0.weight").expect("rotation head output conv");
+    let g = grads.get(w.as_tensor()).expect("a gradient for the rotation head");
+    assert!(g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
+    // Runs saved before the rename spelled this mode `one`.
+    let old: StepSampling = serde_json::from_str("\"one\"").unwrap();
+    assert_eq!(old, StepSampling::Tail);
+    assert_eq!(serde_json::to_string(&StepSampling::Tail).unwrap(), "\"tail\"");
 }
 
 #[test]

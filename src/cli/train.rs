@@ -80,8 +80,8 @@ pub struct Args {
     /// Iterations over which the step count grows from 1 to `--steps`.
     #[arg(long, default_value_t = 500)]
     step_warmup: u64,
-    /// Back-propagate every unrolled step (`all`, the release) or one random step
-    /// per iteration (`one`, about a quarter of the cost).
+    /// Back-propagate every unrolled step (`all`, the release) or a random step and
+    /// all after it (`tail`: 2.5 of 4 steps on average).
     #[arg(long, value_enum, default_value = "all")]
     step_sampling: StepSampling,
     /// Initial-pose noise: `widened` (covers SPD-like errors), `release`, or `rotation`

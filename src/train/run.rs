@@ -113,7 +113,7 @@ pub fn run<N: Network, E: Network, C: serde::Serialize>(
         let first_grad = match cfg.step_sampling {
             StepSampling::All => 0,
             // A stream of its own, so the choice does not shift the batch's randomness.
-            StepSampling::One => iteration_rng(cfg.seed ^ 0x57e9, it).random_range(0..steps),
+            StepSampling::Tail => iteration_rng(cfg.seed ^ 0x57e9, it).random_range(0..steps),
         };
         let values = train_step(net, opt, &batch, steps, first_grad, lr, cfg.clip_grad, cfg.fx, cfg.fy)?;
         drop(batch);

@@ -123,12 +123,15 @@ pub fn apply_lr_gains(opt: &mut AdamW, cfg: &TrainConfig) -> candle_core::Result
 pub enum StepSampling {
     /// The release: all steps, each step's loss back-propagated.
     All,
-    /// One step per sample batch, drawn uniformly among the unrolled ones; the steps
-    /// before it run without gradients. Since the estimate is detached between steps,
-    /// each step's gradient depends only on its own forward pass, so this is an
-    /// unbiased estimate of the release's gradient (up to the factor of the step
-    /// count) at about a quarter of the back-propagation cost.
-    One,
+    /// A suffix of the steps: the first back-propagated step is drawn uniformly among
+    /// the unrolled ones, the steps before it run without keeping their graphs, and it
+    /// and every later step carry gradients. Since the estimate is detached between
+    /// steps, step k's loss (0-based, of n) enters the gradient with probability
+    /// (k + 1) / n, so the later steps, which decide the final accuracy, weigh more;
+    /// on average (n + 1) / 2 of the n steps are back-propagated. Runs saved before
+    /// the rename spell it `one`.
+    #[serde(alias = "one")]
+    Tail,
 }
 
 impl TrainConfig {
