@@ -20,7 +20,8 @@ use std::path::PathBuf;
 /// Arguments of this subcommand.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Run directory: `log.jsonl`, `last/` (resumable), `best/` (best held-out loss).
+    /// Run directory: `log.jsonl`, `last/` (resumable), `best/` (best held-out loss),
+    /// `checkpoints/` (with `--keep-checkpoints`).
     #[arg(long)]
     out: PathBuf,
     /// Continue the run in `--out` from `last/` (its saved training settings win).
@@ -97,9 +98,16 @@ pub struct Args {
     /// Frames of the held-out set (train instances, other seed, SPD-like initial poses).
     #[arg(long, default_value_t = 12)]
     held_out_frames: u64,
-    /// Checkpoint and evaluate at least this often (minutes of wall time).
+    /// Checkpoint and evaluate at least this often (minutes of wall time)…
     #[arg(long, default_value_t = 5.0)]
     checkpoint_minutes: f64,
+    /// …or every this many iterations, whichever comes first (0: by time only).
+    #[arg(long, default_value_t = 0)]
+    checkpoint_every: u64,
+    /// Keep the weights of every checkpoint in `OUT/checkpoints/<iteration>/` (to pick
+    /// the model to ship on a validation bag afterwards).
+    #[arg(long)]
+    keep_checkpoints: bool,
     /// Stop after this many minutes (with a checkpoint); resume later with `--resume`.
     #[arg(long)]
     max_minutes: Option<f64>,
@@ -225,11 +233,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let opts = RunOptions {
         out: args.out.clone(),
         checkpoint_every_s: args.checkpoint_minutes * 60.0,
-        checkpoint_every_it: 0,
+        checkpoint_every_it: args.checkpoint_every,
         log_every: args.log_every,
         max_wall_s: args.max_minutes.map(|m| m * 60.0),
         eval_chunk: cfg.batch.max(16),
         progress: std::io::stderr().is_terminal(),
+        keep_checkpoints: args.keep_checkpoints,
     };
     let eval_net = || -> anyhow::Result<Inference> { Ok(Inference(GeoRef::from_varmap(&model_cfg, &varmap, &device)?)) };
     let end = run_training(&net, &eval_net, &varmap, &model_cfg, &mut opt, state, &source, &held, &priors, &opts, &device)?;

@@ -32,6 +32,10 @@ pub struct RunOptions {
     pub eval_chunk: usize,
     /// Draw a progress bar on stderr.
     pub progress: bool,
+    /// Also keep the weights of every checkpoint in `checkpoints/<iteration>/`, so the
+    /// model to ship can be chosen afterwards on a validation set larger than the
+    /// held-out one (which is small enough to evaluate at every checkpoint).
+    pub keep_checkpoints: bool,
 }
 
 /// The checkpoint to resume from in a run directory.
@@ -42,6 +46,11 @@ pub fn last_dir(out: &std::path::Path) -> PathBuf {
 /// The best checkpoint of a run directory.
 pub fn best_dir(out: &std::path::Path) -> PathBuf {
     out.join("best")
+}
+
+/// Where [`RunOptions::keep_checkpoints`] keeps the weights of iteration `it`.
+pub fn kept_dir(out: &std::path::Path, it: u64) -> PathBuf {
+    out.join("checkpoints").join(it.to_string())
 }
 
 /// Trains `net` (whose variables are `varmap`) from `state` (fresh or resumed) until
@@ -90,6 +99,9 @@ pub fn run<N: Network, E: Network, C: serde::Serialize>(
         checkpoint::save(&last_dir(&opts.out), varmap, model_config, Some(opt), state)?;
         if best {
             checkpoint::save(&best_dir(&opts.out), varmap, model_config, None, state)?;
+        }
+        if opts.keep_checkpoints {
+            checkpoint::save(&kept_dir(&opts.out, state.iteration), varmap, model_config, None, state)?;
         }
         let final_acc = report.within_5deg_2cm.last().copied().unwrap_or(0.0);
         tracing::info!(
