@@ -879,6 +879,7 @@ mod tests {
                 id: "a".into(),
                 category: crate::geometry::Category::Mug,
                 trajectory: vec![est(), moved, moved],
+                fit: vec![crate::refine::Fit::NONE; 3],
                 points_in: 3,
                 points_dropped: 0,
             }),

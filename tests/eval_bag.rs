@@ -313,3 +313,21 @@ fn a_truncated_bag_is_scored_up_to_the_damage() {
         "AP {ap} over {n} frames"
     );
 }
+
+#[test]
+fn the_ground_truth_scored_against_itself_is_perfect() {
+    // Issue 13: this once read every message as ground truth only and scored 0 with
+    // `#pred 0`; the same messages on another topic scored 100.
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("self.mcap");
+    write_bag(&bag, "camera");
+    let read = frames_from_bag(&bag, "/georef/ground_truth", "/georef/ground_truth").unwrap();
+    assert_eq!(read.frames.len(), 3);
+    for f in &read.frames {
+        assert_eq!(f.pred.len(), f.gt.len(), "frame {}", f.id);
+    }
+    let v = metrics(&georef(&["eval", bag.to_str().unwrap(), "--predictions", "/georef/ground_truth", "--format", "json"]));
+    for class in ["mug", "camera", "can"] {
+        assert_class(&v, class, [100.0; 12]);
+    }
+}

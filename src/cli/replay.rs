@@ -6,6 +6,7 @@ use georef::geometry::Category;
 use georef::icp::{IcpConfig, IcpRefiner};
 use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
+use georef::refine::select::KeepBestFit;
 use georef::refine::{GeoRefRefiner, PoseRefiner, RefineOptions};
 use georef::replay::{replay, ReplayOptions};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -39,6 +40,10 @@ pub struct RefinerArgs {
     /// Replace one category's prior: `--prior mug=my_mug.ply` (repeatable).
     #[arg(long = "prior", value_name = "CATEGORY=FILE")]
     pub prior: Vec<String>,
+    /// Report after each step the estimate that fits the observed cloud best so far,
+    /// unless the newest is within this share of inlier points of it (`refine::select`).
+    #[arg(long, value_name = "MARGIN")]
+    pub keep_best_fit: Option<f32>,
 }
 
 /// The default weights path, relative to the crate (the shipped model).
@@ -61,6 +66,19 @@ impl RefinerArgs {
                 .set(category, Path::new(file))
                 .with_context(|| format!("--prior {spec:?}"))?;
         }
+        let inner = self.build_method(priors)?;
+        Ok(match self.keep_best_fit {
+            Some(margin) => {
+                if !(margin.is_finite() && (0.0..=1.0).contains(&margin)) {
+                    bail!("--keep-best-fit {margin} must be within 0..=1");
+                }
+                Box::new(KeepBestFit::new(inner, margin))
+            }
+            None => inner,
+        })
+    }
+
+    fn build_method(&self, priors: Priors) -> anyhow::Result<Box<dyn PoseRefiner>> {
         if self.method == Method::Icp {
             return Ok(Box::new(IcpRefiner::new(&priors, IcpConfig::default())));
         }

@@ -78,9 +78,27 @@ pub struct Args {
     /// Probability of a missing depth pixel.
     #[arg(long)]
     dropout: Option<f64>,
+    /// Probability that a pixel on a depth discontinuity is missing.
+    #[arg(long)]
+    edge_dropout: Option<f64>,
+    /// Probability that a kept pixel on a depth discontinuity is a flying pixel.
+    #[arg(long)]
+    flying_pixels: Option<f64>,
+    /// Depth quantisation step (mm).
+    #[arg(long)]
+    quantization_mm: Option<f64>,
     /// Probability of dilating a mask (radius 1–4 px).
     #[arg(long)]
     mask_dilate_prob: Option<f64>,
+    /// Largest mask dilation radius (px).
+    #[arg(long)]
+    mask_dilate_max_px: Option<u32>,
+    /// Probability of eroding a mask that was not dilated.
+    #[arg(long)]
+    mask_erode_prob: Option<f64>,
+    /// Largest mask shift per axis (px).
+    #[arg(long)]
+    mask_shift_max_px: Option<u32>,
     /// Median initial rotation error (degrees).
     #[arg(long)]
     rot_median_deg: Option<f64>,
@@ -105,7 +123,13 @@ impl Args {
             let noise_options = [
                 ("--depth-noise-scale", self.depth_noise_scale),
                 ("--dropout", self.dropout),
+                ("--edge-dropout", self.edge_dropout),
+                ("--flying-pixels", self.flying_pixels),
+                ("--quantization-mm", self.quantization_mm),
                 ("--mask-dilate-prob", self.mask_dilate_prob),
+                ("--mask-dilate-max-px", self.mask_dilate_max_px.map(f64::from)),
+                ("--mask-erode-prob", self.mask_erode_prob),
+                ("--mask-shift-max-px", self.mask_shift_max_px.map(f64::from)),
                 ("--rot-median-deg", self.rot_median_deg),
                 ("--trans-median-cm", self.trans_median_cm),
                 ("--size-sigma", self.size_sigma),
@@ -133,8 +157,26 @@ impl Args {
         if let Some(p) = self.dropout {
             cfg.sensor.dropout = p;
         }
+        if let Some(p) = self.edge_dropout {
+            cfg.sensor.edge_dropout = p;
+        }
+        if let Some(p) = self.flying_pixels {
+            cfg.sensor.flying_pixel_prob = p;
+        }
+        if let Some(q) = self.quantization_mm {
+            cfg.sensor.quantization_m = q / 1000.0;
+        }
         if let Some(p) = self.mask_dilate_prob {
             cfg.mask.dilate_prob = p;
+        }
+        if let Some(r) = self.mask_dilate_max_px {
+            cfg.mask.dilate_max_px = r;
+        }
+        if let Some(p) = self.mask_erode_prob {
+            cfg.mask.erode_prob = p;
+        }
+        if let Some(r) = self.mask_shift_max_px {
+            cfg.mask.shift_max_px = r;
         }
         if let Some(d) = self.rot_median_deg {
             cfg.init.rot_median_deg = d;

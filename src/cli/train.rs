@@ -8,7 +8,8 @@ use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
 use georef::synth::{ModelLibrary, SceneConfig, SceneGenerator, Split};
 use georef::train::checkpoint::{self, RunState};
-use georef::train::data::{held_out_objects, SceneSource};
+use georef::geometry::Category;
+use georef::train::data::{held_out_objects, sensor_variants, CategoryWeighted, Mixture, SceneSource};
 use georef::train::init::initialize;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
@@ -92,6 +93,13 @@ pub struct Args {
     /// Frames in the training pool (train split; each rendered once, then cached).
     #[arg(long, default_value_t = 3000)]
     pool_frames: u64,
+    /// Mix the default sensor and mask model with three others (`train::data::
+    /// sensor_variants`: noisier, cleaner, leaky masks), each with its own frame pool.
+    #[arg(long)]
+    sensor_variants: bool,
+    /// Draw a category this many times as often (`camera=2`; repeatable; unnamed: 1).
+    #[arg(long, value_parser = parse_category_weight)]
+    category_weight: Vec<(Category, f64)>,
     /// Points kept per object cloud.
     #[arg(long, default_value_t = 1200)]
     max_points: usize,
@@ -120,6 +128,13 @@ pub struct Args {
     /// Category priors directory.
     #[arg(long)]
     priors: Option<PathBuf>,
+}
+
+fn parse_category_weight(s: &str) -> Result<(Category, f64), String> {
+    let (c, w) = s.split_once('=').ok_or_else(|| format!("{s:?}: expected CATEGORY=WEIGHT"))?;
+    let c: Category = c.parse().map_err(|e| format!("{e}"))?;
+    let w: f64 = w.parse().map_err(|e| format!("{w:?}: {e}"))?;
+    Ok((c, w))
 }
 
 /// The held-out set's seed offset from the run seed: far from any training frame.
@@ -220,10 +235,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = &state.train;
     apply_lr_gains(&mut opt, cfg)?;
     let scene = |seed: u64| SceneConfig { split: Split::Train, seed, max_points: args.max_points, ..SceneConfig::default() };
-    let source = SceneSource::new(SceneGenerator::new(&library, scene(cfg.seed))?, args.pool_frames)?;
+    let base = scene(cfg.seed);
+    let configs = if args.sensor_variants { sensor_variants(&base) } else { vec![base] };
+    let sources = configs
+        .into_iter()
+        .enumerate()
+        // Each variant renders other frames (its own seed), not the same views re-noised.
+        .map(|(i, c)| SceneSource::new(SceneGenerator::new(&library, SceneConfig { seed: c.seed ^ ((i as u64) << 20), ..c })?, args.pool_frames))
+        .collect::<Result<Vec<_>, _>>()?;
+    let source = CategoryWeighted::new(Mixture::new(sources)?, &args.category_weight)?;
     let held = HeldOut::new(held_out_objects(&scene(cfg.seed ^ HELD_OUT_SEED), &library, args.held_out_frames)?, cfg.seed);
     tracing::info!(
         preset = args.preset,
+        sensor_variants = args.sensor_variants,
+        category_weights = ?args.category_weight,
         parameters = model_cfg.num_parameters(),
         held_out = held.len(),
         iterations = cfg.iterations,

@@ -75,18 +75,19 @@ pub fn frames_from_bag(
         if !topics.contains(message.topic()) {
             topics.insert(message.topic().to_string());
         }
-        let target = match message.topic() {
-            t if t == ground_truth => &mut gt,
-            t if t == predictions => &mut pred,
-            _ => continue,
-        };
+        let (is_gt, is_pred) = (message.topic() == ground_truth, message.topic() == predictions);
+        if !(is_gt || is_pred) {
+            continue;
+        }
         let array: Detection3DArray = message.decode()?;
-        // Two arrays with one stamp on one topic hold one frame's detections.
-        target
-            .entry(array.header.stamp)
-            .or_default()
-            .detections
-            .extend(array.detections);
+        // Scoring a topic against itself is a valid check of the metrics (it gives 100),
+        // so one message can feed both sides.
+        for (wanted, target) in [(is_pred, &mut pred), (is_gt, &mut gt)] {
+            if wanted {
+                // Two arrays with one stamp on one topic hold one frame's detections.
+                target.entry(array.header.stamp).or_default().detections.extend(array.detections.iter().cloned());
+            }
+        }
     }
     let available = || topics.iter().cloned().collect::<Vec<_>>().join(", ");
     for topic in [ground_truth, predictions] {

@@ -195,7 +195,9 @@ impl IcpRefiner {
             }
             trajectory.push(pose);
         }
-        Ok(Refinement { id: det.id.clone(), category, trajectory, points_in: det.points.len(), points_dropped: dropped })
+        let prior_points: Vec<Vector3<f32>> = prior.points.iter().map(|p| p.cast()).collect();
+        let fit = trajectory.iter().map(|pose| crate::refine::fit::fit(&sample.points, &prior_points, pose)).collect();
+        Ok(Refinement { id: det.id.clone(), category, trajectory, fit, points_in: det.points.len(), points_dropped: dropped })
     }
 
     /// One ICP iteration: correspondences, robust weights, one damped Gauss-Newton step.

@@ -1,5 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
+use super::fit::fit;
 use super::sampling::ball_sample;
 use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_translation};
 use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
@@ -361,18 +362,22 @@ impl PoseRefiner for GeoRefRefiner {
                 Ok((category, dropped))
             })
             .collect();
-        let mut refined = self.refine_sampled(&inputs, options.iterations).into_iter();
+        let mut refined = self.refine_sampled(&inputs, options.iterations).into_iter().zip(&inputs);
+        let priors = self.read_priors();
         prepared
             .into_iter()
             .zip(detections)
             .map(|(p, det)| {
                 let (category, dropped) = p?;
-                let traj = refined.next().unwrap_or_else(|| {
-                    Err(RefineError { id: det.id.clone(), code: StatusCode::Internal, reason: "no result".into() })
-                })?;
+                let no_result = || RefineError { id: det.id.clone(), code: StatusCode::Internal, reason: "no result".into() };
+                let (traj, input) = refined.next().ok_or_else(no_result)?;
+                let traj = traj?;
+                // The whole prior (not the network's first N points) gives the surface.
+                let prior = priors.get(category).unwrap_or(&input.prior);
                 Ok(Refinement {
                     id: det.id.clone(),
                     category,
+                    fit: traj.poses.iter().map(|pose| fit(&input.observed, prior, pose)).collect(),
                     trajectory: traj.poses,
                     points_in: det.points.len(),
                     points_dropped: dropped,

@@ -6,11 +6,14 @@
 //! API CONTRACT (owned by the refiner work; replay, node, ICP and eval code against it):
 //! `Detection`, `RefineOptions`, `Refinement`, `RefineError`, `PoseRefiner`.
 
+pub mod fit;
 mod georef;
 pub mod parity;
 pub mod sampling;
+pub mod select;
 pub mod update;
 
+pub use fit::Fit;
 pub use georef::{GeoRefRefiner, HeadStep, SampledInput, SampledTrajectory};
 
 use crate::geometry::{Camera, Category, PoseEstimate};
@@ -55,6 +58,9 @@ pub struct Refinement {
     /// `trajectory[0]` is the (sanitized) initial estimate, `trajectory[i]` the estimate
     /// after step i; the last entry is the refined pose.
     pub trajectory: Vec<PoseEstimate>,
+    /// `fit[i]` is how well `trajectory[i]` explains the observed points the refiner
+    /// used ([`fit::fit`] against the category prior): the per-detection confidence.
+    pub fit: Vec<Fit>,
     /// Points received (before dropping non-finite ones).
     pub points_in: usize,
     /// How many of them were dropped as non-finite.
@@ -84,4 +90,14 @@ pub trait PoseRefiner: Send + Sync {
         detections: &[Detection],
         options: &RefineOptions,
     ) -> Vec<Result<Refinement, RefineError>>;
+}
+
+impl<R: PoseRefiner + ?Sized> PoseRefiner for Box<R> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+
+    fn refine_batch(&self, camera: &Camera, detections: &[Detection], options: &RefineOptions) -> Vec<Result<Refinement, RefineError>> {
+        (**self).refine_batch(camera, detections, options)
+    }
 }

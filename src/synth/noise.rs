@@ -25,6 +25,15 @@ pub struct SensorNoise {
     pub edge_dropout: f64,
     /// A depth step larger than this between 4-neighbours (metres) is a discontinuity.
     pub edge_jump_m: f64,
+    /// Probability that a kept pixel on a discontinuity is a flying pixel: its depth is
+    /// mixed with the far side's (time-of-flight and stereo sensors average across
+    /// edges). 0 in the default model (older configs read as 0).
+    #[serde(default)]
+    pub flying_pixel_prob: f64,
+    /// Depth quantisation step (metres; 0: none). Real sensors report millimetres or
+    /// coarser disparity steps.
+    #[serde(default)]
+    pub quantization_m: f64,
 }
 
 impl Default for SensorNoise {
@@ -35,6 +44,8 @@ impl Default for SensorNoise {
             dropout: 0.02,
             edge_dropout: 0.5,
             edge_jump_m: 0.02,
+            flying_pixel_prob: 0.0,
+            quantization_m: 0.0,
         }
     }
 }
@@ -42,7 +53,15 @@ impl Default for SensorNoise {
 impl SensorNoise {
     /// A perfect sensor.
     pub fn none() -> Self {
-        SensorNoise { depth_sigma_base_m: 0.0, depth_sigma_quad: 0.0, dropout: 0.0, edge_dropout: 0.0, edge_jump_m: 0.02 }
+        SensorNoise {
+            depth_sigma_base_m: 0.0,
+            depth_sigma_quad: 0.0,
+            dropout: 0.0,
+            edge_dropout: 0.0,
+            edge_jump_m: 0.02,
+            flying_pixel_prob: 0.0,
+            quantization_m: 0.0,
+        }
     }
 
     /// The depth noise std at depth `z` (metres).
@@ -67,19 +86,33 @@ impl SensorNoise {
                 if self.dropout > 0.0 && rng.random::<f64>() < self.dropout {
                     continue;
                 }
-                if self.edge_dropout > 0.0 {
+                let mut z_seen = z;
+                if self.edge_dropout > 0.0 || self.flying_pixel_prob > 0.0 {
                     let step = |j: usize| !(d[j] - z).abs().le(&jump);
-                    let edge = (col > 0 && step(i - 1))
-                        || (col + 1 < w && step(i + 1))
-                        || (row > 0 && step(i - w))
-                        || (row + 1 < h && step(i + w));
-                    if edge && rng.random::<f64>() < self.edge_dropout {
-                        continue;
+                    // The first neighbour across a discontinuity (a farther one, or the void).
+                    let across = [(col > 0).then(|| i - 1), (col + 1 < w).then(|| i + 1), (row > 0).then(|| i - w), (row + 1 < h).then(|| i + w)]
+                        .into_iter()
+                        .flatten()
+                        .find(|&j| step(j));
+                    if let Some(j) = across {
+                        if self.edge_dropout > 0.0 && rng.random::<f64>() < self.edge_dropout {
+                            continue;
+                        }
+                        if self.flying_pixel_prob > 0.0 && d[j].is_finite() && rng.random::<f64>() < self.flying_pixel_prob {
+                            let a = rng.random::<f32>();
+                            z_seen = z + a * (d[j] - z);
+                        }
                     }
                 }
-                let sigma = self.sigma(z as f64);
+                let sigma = self.sigma(z_seen as f64);
                 let noise = if sigma > 0.0 { sigma * rng.sample::<f64, _>(StandardNormal) } else { 0.0 };
-                out[i] = z + noise as f32;
+                let measured = z_seen + noise as f32;
+                out[i] = if self.quantization_m > 0.0 {
+                    let q = self.quantization_m as f32;
+                    (measured / q).round() * q
+                } else {
+                    measured
+                };
             }
         }
         out

@@ -154,9 +154,13 @@ impl SceneConfig {
         if !(s.edge_jump_m.is_finite() && s.edge_jump_m > 0.0) {
             return bad(format!("sensor noise edge_jump_m = {} must be > 0", s.edge_jump_m));
         }
+        if !(s.quantization_m.is_finite() && (0.0..=0.05).contains(&s.quantization_m)) {
+            return bad(format!("sensor quantization_m = {} must be within 0..=0.05", s.quantization_m));
+        }
         let m = &self.mask;
         for (name, p) in [
             ("sensor dropout", s.dropout),
+            ("sensor flying_pixel_prob", s.flying_pixel_prob),
             ("sensor edge_dropout", s.edge_dropout),
             ("mask dilate_prob", m.dilate_prob),
             ("mask erode_prob", m.erode_prob),
