@@ -1,4 +1,9 @@
 //! Pairing camera_info, object clouds and detections into [`Frame`]s by header stamp.
+//!
+//! The pairer is clock-free: the caller passes each message's arrival time (any
+//! monotonic clock, as a [`Duration`] since an epoch of its choice) and drives the
+//! pairing timeout through [`Pairer::expire`]. Arrival decides both expiry and
+//! eviction, so a stamp from the far past or future only ever expires itself.
 
 use super::parse_detection;
 use crate::geometry::Camera;
@@ -11,6 +16,7 @@ use crate::msgs::vision_msgs::Detection3DArray;
 use crate::refine::Detection;
 use crate::status::StatusCode;
 use std::collections::{BTreeMap, HashMap, HashSet};
+use std::time::Duration;
 
 /// Why one detection (or orphan cloud) of a frame was not handed to the refiner.
 #[derive(Debug, Clone, PartialEq)]
@@ -58,10 +64,14 @@ impl Frame {
     }
 }
 
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Pending {
     detections: Option<Detection3DArray>,
     clouds: Option<ObjectCloudArray>,
+    /// When the half now waiting arrived (a superseded half's replacement starts anew).
+    arrived: Duration,
+    /// Arrival order, for evicting the longest-waiting entry when the buffer is full.
+    order: u64,
 }
 
 /// Pairs the input streams into [`Frame`]s, with a bounded number of incomplete frames.
@@ -70,13 +80,14 @@ struct Pending {
 /// clouds are in. Incomplete frames leave through [`Pairer::expire`] (the node's pairing
 /// timeout, status [`StatusCode::Timeout`]), through [`Pairer::finish`] (end of input,
 /// [`StatusCode::NoCloud`] / [`StatusCode::NoDetection`]) or, when more than
-/// `max_pending` are waiting, oldest first as timeouts — so memory stays bounded
-/// whatever arrives.
+/// `max_pending` are waiting, longest-waiting first as timeouts — so memory stays
+/// bounded whatever arrives.
 #[derive(Debug)]
 pub struct Pairer {
     max_pending: usize,
     camera: Option<Result<Camera, String>>,
     pending: BTreeMap<Time, Pending>,
+    arrivals: u64,
 }
 
 impl Pairer {
@@ -86,6 +97,7 @@ impl Pairer {
             max_pending: max_pending.max(1),
             camera: None,
             pending: BTreeMap::new(),
+            arrivals: 0,
         }
     }
 
@@ -95,14 +107,24 @@ impl Pairer {
         self.camera = Some(info.camera());
     }
 
-    /// Adds a frame's detections; returns the frames this completes or evicts.
+    /// Adds a frame's detections; returns the frames this completes or evicts. For
+    /// callers without a clock (a bag read in order, nothing ever expired).
     pub fn push_detections(&mut self, msg: Detection3DArray) -> Vec<Frame> {
+        self.push_detections_at(msg, Duration::ZERO)
+    }
+
+    /// Adds a frame's detections that arrived at `arrived`; returns the frames this
+    /// completes or evicts.
+    pub fn push_detections_at(&mut self, msg: Detection3DArray, arrived: Duration) -> Vec<Frame> {
         let stamp = msg.header.stamp;
-        let entry = self.pending.entry(stamp).or_default();
+        let order = self.next_order();
+        let entry = self.pending.entry(stamp).or_insert(Pending { detections: None, clouds: None, arrived, order });
         if entry.detections.is_some() {
             // A second array with the same stamp: the earlier one is superseded; its
-            // detections are reported rather than silently lost.
+            // detections are reported rather than silently lost, and the new one
+            // waits its own full pairing time.
             let old = entry.detections.replace(msg).expect("checked");
+            (entry.arrived, entry.order) = (arrived, order);
             let mut out = self.complete_or_evict(stamp);
             out.insert(
                 0,
@@ -118,12 +140,21 @@ impl Pairer {
         self.complete_or_evict(stamp)
     }
 
-    /// Adds a frame's object clouds; returns the frames this completes or evicts.
+    /// Adds a frame's object clouds; returns the frames this completes or evicts. For
+    /// callers without a clock, as [`Pairer::push_detections`].
     pub fn push_clouds(&mut self, msg: ObjectCloudArray) -> Vec<Frame> {
+        self.push_clouds_at(msg, Duration::ZERO)
+    }
+
+    /// Adds a frame's object clouds that arrived at `arrived`; returns the frames this
+    /// completes or evicts.
+    pub fn push_clouds_at(&mut self, msg: ObjectCloudArray, arrived: Duration) -> Vec<Frame> {
         let stamp = msg.header.stamp;
-        let entry = self.pending.entry(stamp).or_default();
+        let order = self.next_order();
+        let entry = self.pending.entry(stamp).or_insert(Pending { detections: None, clouds: None, arrived, order });
         if entry.clouds.is_some() {
             let old = entry.clouds.replace(msg).expect("checked");
+            (entry.arrived, entry.order) = (arrived, order);
             let mut out = self.complete_or_evict(stamp);
             out.insert(
                 0,
@@ -139,17 +170,29 @@ impl Pairer {
         self.complete_or_evict(stamp)
     }
 
+    /// When the half of frame `stamp` that is waiting arrived, if one is (the start
+    /// of that frame's latency once its other half comes).
+    pub fn waiting_since(&self, stamp: &Time) -> Option<Duration> {
+        self.pending.get(stamp).map(|p| p.arrived)
+    }
+
+    fn next_order(&mut self) -> u64 {
+        self.arrivals += 1;
+        self.arrivals
+    }
+
     /// Incomplete frames waiting.
     pub fn pending(&self) -> usize {
         self.pending.len()
     }
 
-    /// Gives up on incomplete frames stamped before `before`: their detections and
-    /// clouds come back as [`StatusCode::Timeout`] failures.
-    pub fn expire(&mut self, before: Time) -> Vec<Frame> {
-        let keep = self.pending.split_off(&before);
-        let old = std::mem::replace(&mut self.pending, keep);
-        old.into_values()
+    /// Gives up on incomplete frames whose waiting half arrived before `arrived_before`
+    /// (the clock of the `_at` pushes), whatever their stamps: their detections and
+    /// clouds come back as [`StatusCode::Timeout`] failures, in stamp order.
+    pub fn expire(&mut self, arrived_before: Duration) -> Vec<Frame> {
+        let stamps: Vec<Time> = self.pending.iter().filter(|(_, p)| p.arrived < arrived_before).map(|(s, _)| *s).collect();
+        let old: Vec<Pending> = stamps.iter().filter_map(|s| self.pending.remove(s)).collect();
+        old.into_iter()
             .map(|p| {
                 self.incomplete(
                     p,
@@ -178,7 +221,8 @@ impl Pairer {
             }
         }
         while self.pending.len() > self.max_pending {
-            let (_, p) = self.pending.pop_first().expect("non-empty");
+            let oldest = self.pending.iter().min_by_key(|(_, p)| p.order).map(|(s, _)| *s).expect("non-empty");
+            let p = self.pending.remove(&oldest).expect("present");
             let reason = format!(
                 "pairing buffer full ({} incomplete frames)",
                 self.max_pending
@@ -472,20 +516,24 @@ mod tests {
         );
     }
 
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
     #[test]
     fn bounded_buffer_and_expiry() {
         let mut p = Pairer::new(2);
         p.push_camera_info(&info());
-        assert!(p.push_detections(dets(1, &["a"])).is_empty());
-        assert!(p.push_clouds(clouds(2, &["b"])).is_empty());
-        let evicted = p.push_detections(dets(3, &["c"]));
+        assert!(p.push_detections_at(dets(1, &["a"]), ms(0)).is_empty());
+        assert!(p.push_clouds_at(clouds(2, &["b"]), ms(100)).is_empty());
+        let evicted = p.push_detections_at(dets(3, &["c"]), ms(200));
         assert_eq!(evicted.len(), 1);
         assert_eq!(
             codes(&evicted[0]),
             vec![("a".to_string(), StatusCode::Timeout)]
         );
         assert!(evicted[0].failures[0].reason.contains("buffer full"));
-        let expired = p.expire(Time { sec: 3, nanosec: 0 });
+        let expired = p.expire(ms(150));
         assert_eq!(expired.len(), 1);
         assert_eq!(
             codes(&expired[0]),
@@ -497,5 +545,58 @@ mod tests {
             vec![("c".to_string(), StatusCode::NoCloud)]
         );
         assert_eq!(p.pending(), 0);
+    }
+
+    /// Issue 14, item 6: the array that supersedes another waits its own pairing time.
+    #[test]
+    fn a_superseding_half_times_out_by_its_own_arrival() {
+        let mut p = Pairer::new(8);
+        p.push_camera_info(&info());
+        assert!(p.push_detections_at(dets(1, &["first"]), ms(0)).is_empty());
+        let out = p.push_detections_at(dets(1, &["second"]), ms(400));
+        assert_eq!(codes(&out[0]), vec![("first".to_string(), StatusCode::Timeout)]);
+        assert!(out[0].failures[0].reason.contains("superseded"));
+        assert_eq!(p.waiting_since(&Time { sec: 1, nanosec: 0 }), Some(ms(400)));
+        // A 500 ms pairing wait, checked at 600 ms: the second array has waited 200 ms.
+        assert!(p.expire(ms(600 - 500)).is_empty());
+        let expired = p.expire(ms(950 - 500));
+        assert_eq!(expired.len(), 1);
+        assert_eq!(codes(&expired[0]), vec![("second".to_string(), StatusCode::Timeout)]);
+        assert!(expired[0].failures[0].reason.contains("did not arrive"));
+        assert_eq!(p.pending(), 0);
+        // The same for clouds.
+        assert!(p.push_clouds_at(clouds(2, &["c1"]), ms(1000)).is_empty());
+        assert_eq!(p.push_clouds_at(clouds(2, &["c2"]), ms(1300)).len(), 1);
+        assert!(p.expire(ms(1600 - 500)).is_empty());
+        assert_eq!(codes(&p.expire(ms(1900 - 500))[0]), vec![("c2".to_string(), StatusCode::Timeout)]);
+    }
+
+    /// Issue 14, item 7: a stray stamp far in the future (or at the largest nanosec)
+    /// expires only itself, and never evicts a good frame before older arrivals.
+    #[test]
+    fn a_stray_stamp_cannot_expire_or_evict_good_frames() {
+        for stray in [Time { sec: 2_000_000_000, nanosec: 0 }, Time { sec: 5, nanosec: u32::MAX }] {
+            let mut p = Pairer::new(8);
+            p.push_camera_info(&info());
+            let mut lone = dets(0, &["stray"]);
+            lone.header.stamp = stray;
+            assert!(p.push_detections_at(lone, ms(0)).is_empty());
+            assert!(p.push_clouds_at(clouds(5, &["good"]), ms(400)).is_empty());
+            let expired = p.expire(ms(550 - 500));
+            assert_eq!(expired.len(), 1);
+            assert_eq!(codes(&expired[0]), vec![("stray".to_string(), StatusCode::Timeout)]);
+            let out = p.push_detections_at(dets(5, &["good"]), ms(650));
+            assert_eq!(out.len(), 1);
+            assert_eq!(out[0].detections.len(), 1, "{:?}", out[0].failures);
+            assert!(out[0].failures.is_empty());
+        }
+        // A full buffer evicts the longest-waiting entry, not the smallest stamp.
+        let mut p = Pairer::new(2);
+        let mut lone = dets(0, &["stray"]);
+        lone.header.stamp = Time { sec: 2_000_000_000, nanosec: 0 };
+        p.push_detections_at(lone, ms(0));
+        p.push_detections_at(dets(1, &["a"]), ms(10));
+        let evicted = p.push_detections_at(dets(2, &["b"]), ms(20));
+        assert_eq!(codes(&evicted[0]), vec![("stray".to_string(), StatusCode::Timeout)]);
     }
 }

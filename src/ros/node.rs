@@ -23,11 +23,13 @@ use crate::ros::engine::{self, EngineEffects, SharedRefiner};
 use crate::ros::param_server::{ParamServer, SharedParams};
 use crate::ros::params::{FramePolicy, ParamTable};
 use crate::ros::queue::FrameQueue;
-use crate::ros::stats::Stats;
+use crate::ros::stats::{SequenceGaps, Stats};
 use crate::ros::yaml;
 use anyhow::Context as _;
-use futures::StreamExt;
-use ros2_client::{MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile};
+use futures::{FutureExt as _, StreamExt};
+use ros2_client::{
+    Gid, MessageInfo, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher, QosProfile, Subscription,
+};
 use std::path::PathBuf;
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
@@ -122,11 +124,22 @@ struct Outputs {
 impl Outputs {
     fn statuses(&self, statuses: Vec<RefinementStatus>, stats: &Stats) {
         for s in statuses {
-            stats.outcome(s.status_code().unwrap_or(crate::status::StatusCode::Internal));
+            let code = s.status_code().unwrap_or(StatusCode::Internal);
+            stats.outcome(code);
+            log_failure(code, &s.reason);
             if let Err(e) = self.status.publish(s) {
                 tracing::warn!("cannot publish a status: {e:?}");
             }
         }
+    }
+}
+
+/// One warning per failure code, repeats summarised by the log policy
+/// ([`crate::ros::logging`]); the reason is a `detail`, so differing reasons do not
+/// defeat the summary. Drops and timeouts are logged per frame instead.
+fn log_failure(code: StatusCode, reason: &str) {
+    if !matches!(code, StatusCode::Ok | StatusCode::Dropped | StatusCode::Timeout) {
+        tracing::warn!(detail = %reason, "a detection failed: {}", code.name());
     }
 }
 
@@ -236,21 +249,24 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     tokio::pin!(intake);
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-    let mut matches = MatchLog::default();
-    let mut watch = tokio::time::interval(Duration::from_millis(100));
+    let mut matches = MatchLog::new(
+        &node,
+        vec![
+            Endpoint::subscription(&node, &topics.camera_info, &sub_info),
+            Endpoint::subscription(&node, &topics.object_clouds, &sub_clouds),
+            Endpoint::subscription(&node, &topics.detections, &sub_dets),
+            Endpoint::publisher(&node, &topics.refined, &outputs.refined),
+            Endpoint::publisher(&node, &topics.status, &outputs.status),
+            Endpoint::publisher(&node, &topics.markers, &outputs.markers),
+        ],
+    );
+    matches.update();
     loop {
         tokio::select! {
             _ = &mut intake => break,
             _ = sigint.recv() => { tracing::info!("SIGINT: shutting down"); break }
             _ = sigterm.recv() => { tracing::info!("SIGTERM: shutting down"); break }
-            _ = watch.tick() => matches.update([
-                (&topics.camera_info, "publishers", sub_info.get_publisher_count(&node)),
-                (&topics.object_clouds, "publishers", sub_clouds.get_publisher_count(&node)),
-                (&topics.detections, "publishers", sub_dets.get_publisher_count(&node)),
-                (&topics.refined, "subscribers", outputs.refined.get_subscription_count(&node)),
-                (&topics.status, "subscribers", outputs.status.get_subscription_count(&node)),
-                (&topics.markers, "subscribers", outputs.markers.get_subscription_count(&node)),
-            ]),
+            _ = matches.changed() => matches.update(),
         }
     }
     // Frames still waiting are dropped; the frame being refined may finish.
@@ -271,17 +287,81 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// One input or output whose matched peers are logged.
+struct Endpoint<'a> {
+    topic: &'a str,
+    what: &'static str,
+    /// Whether ros2-client has recorded a first match for it. Only then may its count
+    /// be asked: before, ros2-client does not know the GUID and logs an error per call
+    /// ("get_subscription_count: Publisher … not known to node", issue 19).
+    matched_once: Box<dyn Fn() -> bool + 'a>,
+    count: Box<dyn Fn() -> usize + 'a>,
+    known: bool,
+    last: usize,
+}
+
+impl<'a> Endpoint<'a> {
+    fn subscription<M: 'static>(node: &'a Node, topic: &'a str, sub: &'a Subscription<M>) -> Self {
+        Endpoint {
+            topic,
+            what: "publishers",
+            matched_once: Box::new(move || sub.wait_for_publisher(node).now_or_never().is_some()),
+            count: Box::new(move || sub.get_publisher_count(node)),
+            known: false,
+            last: 0,
+        }
+    }
+
+    fn publisher<M: serde::Serialize>(node: &'a Node, topic: &'a str, publisher: &'a Publisher<M>) -> Self {
+        Endpoint {
+            topic,
+            what: "subscribers",
+            matched_once: Box::new(move || publisher.wait_for_subscription(node).now_or_never().is_some()),
+            count: Box::new(move || publisher.get_subscription_count(node)),
+            known: false,
+            last: 0,
+        }
+    }
+}
+
 /// The matched peers of each input and output, logged when they change: DDS discovery
 /// is not symmetric (a peer may see us before we see it), so "matched" here is the
-/// node's own side, the one that decides whether a sample reaches us or them.
-#[derive(Default)]
-struct MatchLog(std::collections::HashMap<String, usize>);
+/// node's own side, the one that decides whether a sample reaches us or them. Counts
+/// are re-read on ros2-client's discovery events, not polled.
+struct MatchLog<'a> {
+    endpoints: Vec<Endpoint<'a>>,
+    events: Option<futures::stream::BoxStream<'static, ()>>,
+}
 
-impl MatchLog {
-    fn update<'a>(&mut self, counts: impl IntoIterator<Item = (&'a String, &'static str, usize)>) {
-        for (topic, what, n) in counts {
-            if self.0.insert(topic.clone(), n).unwrap_or(0) != n {
-                tracing::info!("{topic}: {n} matched {what}");
+impl<'a> MatchLog<'a> {
+    fn new(node: &Node, endpoints: Vec<Endpoint<'a>>) -> Self {
+        let events = node.status_receiver().map(|r| r.map(|_| ()).boxed());
+        if events.is_none() {
+            tracing::warn!("no ROS 2 spinner: matched peers will not be logged");
+        }
+        MatchLog { endpoints, events }
+    }
+
+    /// Resolves after the next discovery event (all queued ones consumed); never
+    /// without events.
+    async fn changed(&mut self) {
+        let Some(events) = &mut self.events else {
+            return std::future::pending().await;
+        };
+        if events.next().await.is_none() {
+            self.events = None;
+            return;
+        }
+        while let Some(Some(())) = events.next().now_or_never() {}
+    }
+
+    fn update(&mut self) {
+        for e in &mut self.endpoints {
+            e.known = e.known || (e.matched_once)();
+            let n = if e.known { (e.count)() } else { 0 };
+            if n != e.last {
+                e.last = n;
+                tracing::info!("{}: {n} matched {}", e.topic, e.what);
             }
         }
     }
@@ -302,27 +382,45 @@ fn is_paired(f: &Frame) -> bool {
     !f.detections.is_empty() || f.failures.is_empty() || f.failures.iter().any(|x| x.code != StatusCode::Timeout)
 }
 
-/// When each pending stamp's first message arrived: the pairer is clock-free, so the
-/// node keeps arrival times for the pairing timeout and the latency.
+/// The node's inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum InputTopic {
+    CameraInfo,
+    ObjectClouds,
+    Detections,
+}
+
+impl InputTopic {
+    fn name(self) -> &'static str {
+        match self {
+            InputTopic::CameraInfo => "camera_info",
+            InputTopic::ObjectClouds => "object_clouds",
+            InputTopic::Detections => "detections",
+        }
+    }
+}
+
+/// The sequence-number gaps of each input topic (samples DDS never delivered).
 #[derive(Default)]
-struct Arrivals(std::collections::BTreeMap<Time, Instant>);
+struct InputGaps([SequenceGaps<Gid>; 3]);
 
-impl Arrivals {
-    fn note(&mut self, stamp: Time, now: Instant) {
-        self.0.entry(stamp).or_insert(now);
+impl InputGaps {
+    fn of(&mut self, topic: InputTopic) -> &mut SequenceGaps<Gid> {
+        &mut self.0[topic as usize]
     }
 
-    fn take(&mut self, stamp: &Time, now: Instant) -> Instant {
-        self.0.remove(stamp).unwrap_or(now)
+    fn delivered(&mut self, topic: InputTopic, info: &MessageInfo) -> u64 {
+        self.of(topic).delivered(info.publisher_gid(), info.sequence_number())
     }
+}
 
-    /// The stamp just after the newest one that has waited `timeout`, if any has.
-    fn expiry_bound(&mut self, now: Instant, timeout: Duration) -> Option<Time> {
-        let newest = self.0.iter().filter(|(_, t)| now.duration_since(**t) >= timeout).map(|(s, _)| *s).max()?;
-        // Forget everything the expiry will take, so the map stays as small as the pairer.
-        self.0.retain(|s, _| *s > newest);
-        Some(Time::from_nanos(newest.as_nanos() + 1))
-    }
+/// What one turn of the intake took in.
+enum Input {
+    CameraInfo(CameraInfo, MessageInfo),
+    Clouds(ObjectCloudArray, MessageInfo),
+    Detections(Detection3DArray, MessageInfo),
+    Rejected(InputTopic, ros2_client::ReadError),
+    Tick,
 }
 
 /// Drains the three input streams into the pairer; hands paired frames to the queue
@@ -340,64 +438,108 @@ async fn intake_loop(
     let mut clouds = std::pin::pin!(sub_clouds.async_stream());
     let mut dets = std::pin::pin!(sub_dets.async_stream());
     let mut pairer = Pairer::new(MAX_INCOMPLETE);
-    let mut arrivals = Arrivals::default();
+    let mut gaps = InputGaps::default();
+    // The pairer's clock: arrival times as durations since the intake started.
+    let epoch = Instant::now();
     let mut tick = tokio::time::interval(Duration::from_millis(20));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
-        let now = Instant::now();
-        let frames = tokio::select! {
+        let input = tokio::select! {
             m = infos.next() => match m {
-                Some(Ok((msg, _))) => { pairer.push_camera_info(&msg); Vec::new() }
-                Some(Err(e)) => { reject("camera_info", &e, stats); Vec::new() }
+                Some(Ok((msg, info))) => Input::CameraInfo(msg, info),
+                Some(Err(e)) => Input::Rejected(InputTopic::CameraInfo, e),
                 None => return,
             },
             m = clouds.next() => match m {
-                Some(Ok((msg, _))) => { arrivals.note(msg.header.stamp, now); pairer.push_clouds(msg) }
-                Some(Err(e)) => { reject("object_clouds", &e, stats); Vec::new() }
+                Some(Ok((msg, info))) => Input::Clouds(msg, info),
+                Some(Err(e)) => Input::Rejected(InputTopic::ObjectClouds, e),
                 None => return,
             },
             m = dets.next() => match m {
-                Some(Ok((msg, _))) => { arrivals.note(msg.header.stamp, now); pairer.push_detections(msg) }
-                Some(Err(e)) => { reject("detections", &e, stats); Vec::new() }
+                Some(Ok((msg, info))) => Input::Detections(msg, info),
+                Some(Err(e)) => Input::Rejected(InputTopic::Detections, e),
                 None => return,
             },
-            _ = tick.tick() => match arrivals.expiry_bound(now, params.settings().pair_timeout) {
-                Some(before) => pairer.expire(before),
-                None => Vec::new(),
-            },
+            _ = tick.tick() => Input::Tick,
         };
+        // Everything from here to the queue is synchronous and timed: this is how long
+        // the sample holds up the intake (`intake_max_ms`).
+        let started = Instant::now();
+        let now = started.duration_since(epoch);
+        let first_arrival = |pairer: &Pairer, stamp: &Time| pairer.waiting_since(stamp).map_or(started, |d| epoch + d);
+        let (frames, lost, paired_stamp) = match input {
+            Input::CameraInfo(msg, info) => {
+                pairer.push_camera_info(&msg);
+                (Vec::new(), Some(gaps.delivered(InputTopic::CameraInfo, &info)), None)
+            }
+            Input::Clouds(msg, info) => {
+                let lost = gaps.delivered(InputTopic::ObjectClouds, &info);
+                let stamp = msg.header.stamp;
+                let first = first_arrival(&pairer, &stamp);
+                (pairer.push_clouds_at(msg, now), Some(lost), Some((stamp, first)))
+            }
+            Input::Detections(msg, info) => {
+                let lost = gaps.delivered(InputTopic::Detections, &info);
+                let stamp = msg.header.stamp;
+                let first = first_arrival(&pairer, &stamp);
+                (pairer.push_detections_at(msg, now), Some(lost), Some((stamp, first)))
+            }
+            Input::Rejected(topic, e) => {
+                gaps.of(topic).rejected();
+                reject(topic.name(), &e, stats);
+                (Vec::new(), Some(0), None)
+            }
+            Input::Tick => (pairer.expire(now.saturating_sub(params.settings().pair_timeout)), None, None),
+        };
+        let settings = params.settings();
+        let mut paired = Vec::new();
         for frame in frames {
-            let first_arrival = arrivals.take(&frame.header.stamp, now);
             if !is_paired(&frame) {
                 stats.frame_timed_out();
+                tracing::warn!(
+                    detail = %frame.failures.first().map_or("", |f| f.reason.as_str()),
+                    "incomplete frames timed out (pair_timeout_ms {})",
+                    settings.pair_timeout.as_millis()
+                );
                 outputs.statuses(frame_outputs(&frame, &[], Duration::ZERO).statuses, stats);
                 continue;
             }
             stats.frame_paired();
-            let settings = params.settings();
-            let pending = Pending { frame, first_arrival };
-            match settings.frame_policy {
-                FramePolicy::Latest => {
-                    for old in queue.push_latest(pending, settings.queue_depth) {
-                        drop_frame(old, outputs, stats);
-                    }
-                }
-                FramePolicy::All => queue.push_wait(pending, settings.queue_depth).await,
-            }
-            stats.set_queue_depth(queue.len());
+            let first_arrival = match paired_stamp {
+                Some((stamp, first)) if stamp == frame.header.stamp => first,
+                _ => started,
+            };
+            paired.push(Pending { frame, first_arrival });
         }
+        if settings.frame_policy == FramePolicy::Latest {
+            for pending in paired.drain(..) {
+                for old in queue.push_latest(pending, settings.queue_depth) {
+                    drop_frame(old, outputs, stats);
+                }
+            }
+        }
+        match lost {
+            Some(lost) => stats.sample(started.elapsed(), lost),
+            None => stats.intake_busy(started.elapsed()),
+        }
+        // Under `all` the intake waits for the worker on purpose: not a stall.
+        for pending in paired {
+            queue.push_wait(pending, settings.queue_depth).await;
+        }
+        stats.set_queue_depth(queue.len());
     }
 }
 
 fn reject(what: &str, e: &ros2_client::ReadError, stats: &Stats) {
     stats.message_rejected();
-    tracing::warn!("undecodable {what} message: {e:?}");
+    tracing::warn!(detail = ?e, "undecodable {what} message");
 }
 
 /// Reports every detection of an evicted frame as dropped (its own failures keep their codes).
 fn drop_frame(p: Pending, outputs: &Outputs, stats: &Stats) {
     stats.frame_dropped();
     let reason = "dropped: a newer frame arrived while the worker was busy (frame_policy latest)";
+    tracing::warn!("frames dropped: the worker is busy and frame_policy is latest (counts in /diagnostics)");
     let frame = p.frame.into_failed(StatusCode::Dropped, reason);
     outputs.statuses(frame_outputs(&frame, &[], Duration::ZERO).statuses, stats);
 }
@@ -523,21 +665,6 @@ mod tests {
         assert!(is_paired(&frame(&[StatusCode::NoCloud], 0)));
         assert!(is_paired(&frame(&[StatusCode::Timeout], 1)));
         assert!(!is_paired(&frame(&[StatusCode::Timeout, StatusCode::Timeout], 0)));
-    }
-
-    #[test]
-    fn arrivals_bound_expiry_and_stay_small() {
-        let t0 = Instant::now();
-        let mut a = Arrivals::default();
-        a.note(Time { sec: 1, nanosec: 0 }, t0);
-        a.note(Time { sec: 2, nanosec: 0 }, t0 + Duration::from_millis(400));
-        a.note(Time { sec: 1, nanosec: 0 }, t0 + Duration::from_millis(450)); // the first arrival counts
-        let now = t0 + Duration::from_millis(500);
-        assert_eq!(a.expiry_bound(now, Duration::from_millis(200)), Some(Time { sec: 1, nanosec: 1 }));
-        assert_eq!(a.0.len(), 1);
-        assert_eq!(a.expiry_bound(now, Duration::from_millis(200)), None);
-        assert_eq!(a.take(&Time { sec: 2, nanosec: 0 }, now), t0 + Duration::from_millis(400));
-        assert!(a.0.is_empty());
     }
 
     #[test]

@@ -4,7 +4,8 @@
 //! for days keeps flat memory.
 
 use crate::status::StatusCode;
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::hash::Hash;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -30,6 +31,14 @@ pub struct Snapshot {
     pub failures: BTreeMap<&'static str, u64>,
     /// Messages that could not be used at all (undecodable, no stamp).
     pub messages_rejected: u64,
+    /// Input samples the node took from DDS (rejected ones included).
+    pub samples_received: u64,
+    /// Input samples published to the node that it never got: overwritten in a
+    /// reader's keep-last history during a burst, or lost on a best-effort link
+    /// (gaps in each publisher's sequence numbers, rejected samples not counted).
+    pub samples_lost: u64,
+    /// The longest time one input sample held up the intake (ms), since start.
+    pub intake_max_ms: f64,
     /// Frames waiting for the worker now.
     pub queue_depth: usize,
     /// Frames published per second over the last few seconds.
@@ -91,6 +100,21 @@ impl Stats {
     /// A message was unusable.
     pub fn message_rejected(&self) {
         self.with(|i| i.snap.messages_rejected += 1);
+    }
+
+    /// The intake was busy for `took` with something other than a sample (expiry).
+    pub fn intake_busy(&self, took: Duration) {
+        self.with(|i| i.snap.intake_max_ms = i.snap.intake_max_ms.max(took.as_secs_f64() * 1e3));
+    }
+
+    /// One input sample was handled in `took`; `lost` samples of its topic were never
+    /// delivered before it.
+    pub fn sample(&self, took: Duration, lost: u64) {
+        self.with(|i| {
+            i.snap.samples_received += 1;
+            i.snap.samples_lost += lost;
+            i.snap.intake_max_ms = i.snap.intake_max_ms.max(took.as_secs_f64() * 1e3);
+        });
     }
 
     /// Counts one per-detection outcome.
@@ -168,6 +192,9 @@ impl Snapshot {
             ("frames_dropped".to_string(), self.frames_dropped.to_string()),
             ("frames_timed_out".to_string(), self.frames_timed_out.to_string()),
             ("messages_rejected".to_string(), self.messages_rejected.to_string()),
+            ("samples_received".to_string(), self.samples_received.to_string()),
+            ("samples_lost".to_string(), self.samples_lost.to_string()),
+            ("intake_max_ms".to_string(), format!("{:.2}", self.intake_max_ms)),
             ("detections_ok".to_string(), self.detections_ok.to_string()),
             ("failures".to_string(), self.failures_total().to_string()),
         ];
@@ -175,6 +202,49 @@ impl Snapshot {
             kv.push((format!("failures.{name}"), n.to_string()));
         }
         kv
+    }
+}
+
+/// Publishers tracked per topic; beyond it the table starts over (a topic with this
+/// many publishers coming and going loses at most one gap per publisher).
+const MAX_PUBLISHERS: usize = 256;
+
+/// Counts one topic's samples that a reader never delivered, from the gaps in each
+/// publisher's sequence numbers. DDS numbers every sample of a writer 1, 2, 3, …; a
+/// sample overwritten in the reader's keep-last history, or lost on a best-effort
+/// link, leaves a gap. A sample that failed to decode also uses a number, so it is
+/// taken off the next gap rather than counted twice.
+#[derive(Debug)]
+pub struct SequenceGaps<K> {
+    last: HashMap<K, i64>,
+    rejected: u64,
+}
+
+impl<K> Default for SequenceGaps<K> {
+    fn default() -> Self {
+        SequenceGaps { last: HashMap::new(), rejected: 0 }
+    }
+}
+
+impl<K: Hash + Eq> SequenceGaps<K> {
+    /// Notes a delivered sample; returns how many of that publisher's samples were lost
+    /// since its previous one. A number that does not go up (a restarted writer) starts over.
+    pub fn delivered(&mut self, publisher: K, sequence: i64) -> u64 {
+        if self.last.len() >= MAX_PUBLISHERS && !self.last.contains_key(&publisher) {
+            self.last.clear();
+        }
+        let gap = match self.last.insert(publisher, sequence) {
+            Some(prev) if sequence > prev => (sequence - prev - 1) as u64,
+            _ => 0,
+        };
+        let excused = gap.min(self.rejected);
+        self.rejected -= excused;
+        gap - excused
+    }
+
+    /// Notes a sample that could not be decoded (it used a sequence number).
+    pub fn rejected(&mut self) {
+        self.rejected += 1;
     }
 }
 
@@ -213,5 +283,26 @@ mod tests {
         assert_eq!(snap.failures_total(), 4);
         assert!(snap.rate_hz > 0.0);
         assert!(snap.key_values().iter().any(|(k, v)| k == "frames_dropped" && v == "1"));
+    }
+
+    #[test]
+    fn sequence_gaps_count_losses_per_publisher_once() {
+        let mut g = SequenceGaps::default();
+        assert_eq!(g.delivered("a", 1), 0);
+        assert_eq!(g.delivered("a", 2), 0);
+        assert_eq!(g.delivered("b", 7), 0, "a new publisher starts wherever it is");
+        assert_eq!(g.delivered("a", 6), 3);
+        g.rejected();
+        assert_eq!(g.delivered("b", 10), 1, "one of the two missing samples was rejected, not lost");
+        assert_eq!(g.delivered("a", 3), 0, "a restarted writer");
+        assert_eq!(g.delivered("a", 4), 0);
+        let s = Stats::default();
+        s.sample(Duration::from_millis(3), 0);
+        s.sample(Duration::from_millis(120), 4);
+        s.sample(Duration::from_millis(1), 0);
+        let snap = s.snapshot();
+        assert_eq!((snap.samples_received, snap.samples_lost), (3, 4));
+        assert!((snap.intake_max_ms - 120.0).abs() < 1e-9);
+        assert!(snap.key_values().iter().any(|(k, v)| k == "intake_max_ms" && v == "120.00"));
     }
 }
