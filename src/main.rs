@@ -43,13 +43,8 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     georef::memory::keep_freed_memory();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    // Held to the end: dropping it writes the repeat counts still pending.
+    let _log = georef::ros::logging::init();
     match Cli::parse().command {
         Command::CheckParity(a) => cli::check_parity::run(a),
         Command::Bench(a) => cli::bench::run(a),
