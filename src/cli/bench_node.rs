@@ -1,13 +1,18 @@
-//! `georef bench-node`: end-to-end DDS latency and sustainable frame rate of the node.
+//! `georef bench-node`: end-to-end DDS latency and sustainable frame rate of the node,
+//! or (`--soak MINUTES`) a long run at a fixed rate that checks flat resources and a
+//! small log.
 
+use anyhow::Context as _;
 use georef::ros::bench::{bench, BenchOptions};
+use georef::ros::soak::{default_log_budget, soak, SoakOptions, SoakRate};
 use std::path::PathBuf;
 use std::time::Duration;
 
 /// Arguments of `georef bench-node`.
 #[derive(clap::Args)]
 #[command(after_help = "Run it in a private network namespace to keep DDS off the host network:\n  \
-    tests/netns.sh georef bench-node --model config/models/georef.safetensors")]
+    tests/netns.sh georef bench-node --model config/models/georef.safetensors\n  \
+    tests/netns.sh georef bench-node --soak 30 --load 3     # 30 minutes at 3x what the node sustains")]
 pub struct Args {
     /// Weights for the node.
     #[arg(long, default_value = "config/models/georef.safetensors")]
@@ -27,10 +32,83 @@ pub struct Args {
     /// Refinement iterations.
     #[arg(long, default_value_t = 4)]
     iterations: usize,
+    /// Soak instead: drive the node for this many minutes at `--rate` or `--load`.
+    #[arg(long, value_name = "MINUTES")]
+    soak: Option<f64>,
+    /// Soak: frames per second.
+    #[arg(long, conflicts_with = "load")]
+    rate: Option<f64>,
+    /// Soak: a multiple of the rate the node sustains (measured first), e.g. 3 or 0.5.
+    #[arg(long, default_value_t = 3.0)]
+    load: f64,
+    /// Soak: seconds spent measuring the sustained rate for `--load`.
+    #[arg(long, default_value_t = 10.0)]
+    calibrate: f64,
+    /// Soak: seconds per report row.
+    #[arg(long, default_value_t = 60.0)]
+    sample_every: f64,
+    /// Soak: most log lines the node may write after start-up [default: 10 + 12 per minute].
+    #[arg(long)]
+    log_budget: Option<u64>,
+    /// Soak: the node's params file.
+    #[arg(long, default_value = "config/georef.yaml")]
+    params: PathBuf,
+    /// Soak: where the node's log goes [default: georef-soak-<pid>.log in the temp dir].
+    #[arg(long)]
+    log: Option<PathBuf>,
+}
+
+fn positive(name: &str, x: f64) -> anyhow::Result<Duration> {
+    anyhow::ensure!(x.is_finite() && x > 0.0, "{name} must be positive");
+    Ok(Duration::from_secs_f64(x))
+}
+
+fn run_soak(args: &Args, minutes: f64) -> anyhow::Result<()> {
+    let duration = positive("--soak", minutes * 60.0)?;
+    let rate = match args.rate {
+        Some(hz) => {
+            positive("--rate", hz)?;
+            SoakRate::Hz(hz)
+        }
+        None => {
+            positive("--load", args.load)?;
+            SoakRate::Load(args.load)
+        }
+    };
+    let log_budget = args.log_budget.unwrap_or_else(|| default_log_budget(duration));
+    let log = args.log.clone().unwrap_or_else(|| std::env::temp_dir().join(format!("georef-soak-{}.log", std::process::id())));
+    let r = soak(&SoakOptions {
+        model: args.model.clone(),
+        params: args.params.clone(),
+        detections: args.detections,
+        points: args.points,
+        iterations: args.iterations,
+        duration,
+        rate,
+        calibrate: positive("--calibrate", args.calibrate)?,
+        sample_every: positive("--sample-every", args.sample_every)?,
+        log_budget,
+        log: log.clone(),
+    })
+    .context("soak")?;
+    println!(
+        "log: {} lines at start-up, {} after (budget {log_budget}); node exit code {:?}",
+        r.startup_log_lines,
+        r.final_log_lines.saturating_sub(r.startup_log_lines),
+        r.exit_code
+    );
+    if !r.violations.is_empty() {
+        anyhow::bail!("soak failed ({}):\n  {}", log.display(), r.violations.join("\n  "));
+    }
+    println!("soak passed: threads, descriptors and memory flat; log within budget");
+    Ok(())
 }
 
 /// Runs the benchmark and prints the numbers.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(minutes) = args.soak {
+        return run_soak(&args, minutes);
+    }
     anyhow::ensure!(args.duration.is_finite() && args.duration > 0.0, "--duration must be positive");
     let r = bench(&BenchOptions {
         model: args.model.clone(),

@@ -9,6 +9,7 @@
 
 use crate::geometry::Camera;
 use crate::msgs::builtin_interfaces::Time;
+use crate::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::msgs::geometry_msgs::{Point, Pose, PoseWithCovariance, Quaternion, Vector3};
 use crate::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray};
 use crate::msgs::pointcloud::encode_xyz;
@@ -63,19 +64,22 @@ pub struct BenchReport {
 }
 
 /// VmRSS of a process, from /proc (0 when unavailable).
-fn rss_kib(pid: u32) -> u64 {
+pub(crate) fn rss_kib(pid: u32) -> u64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))
         .ok()
         .and_then(|s| s.lines().find(|l| l.starts_with("VmRSS:")).and_then(|l| l.split_whitespace().nth(1)?.parse().ok()))
         .unwrap_or(0)
 }
 
-struct Rig {
-    node: Node,
-    info: Publisher<CameraInfo>,
-    clouds: Publisher<ObjectCloudArray>,
-    dets: Publisher<Detection3DArray>,
-    refined: Subscription<Detection3DArray>,
+/// The benchmark's side of DDS: the node's inputs, its refined output and its
+/// diagnostics.
+pub(crate) struct Rig {
+    pub(crate) node: Node,
+    pub(crate) info: Publisher<CameraInfo>,
+    pub(crate) clouds: Publisher<ObjectCloudArray>,
+    pub(crate) dets: Publisher<Detection3DArray>,
+    pub(crate) refined: Subscription<Detection3DArray>,
+    pub(crate) diagnostics: Subscription<DiagnosticArray>,
     _context: ros2_client::Context,
 }
 
@@ -86,7 +90,7 @@ fn topic<M: RosMessage>(node: &Node, name: &str) -> anyhow::Result<ros2_client::
 }
 
 impl Rig {
-    fn new() -> anyhow::Result<Rig> {
+    pub(crate) fn new() -> anyhow::Result<Rig> {
         let context = DdsEnv::from_env()?.context()?;
         let mut node = context.new_node(
             NodeName::new("/", "georef_bench").map_err(|e| anyhow::anyhow!("{e:?}"))?,
@@ -96,22 +100,39 @@ impl Rig {
         let clouds = node.create_publisher(&topic::<ObjectCloudArray>(&node, "/georef/object_clouds")?, None)?;
         let dets = node.create_publisher(&topic::<Detection3DArray>(&node, "/georef/detections")?, None)?;
         let refined = node.create_subscription(&topic::<Detection3DArray>(&node, "/georef/refined")?, None)?;
+        let diagnostics = node.create_subscription(&topic::<DiagnosticArray>(&node, "/diagnostics")?, None)?;
         let spinner = node.spinner()?;
         std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
-        Ok(Rig { node, info, clouds, dets, refined, _context: context })
+        Ok(Rig { node, info, clouds, dets, refined, diagnostics, _context: context })
     }
 
-    fn matched(&self) -> bool {
+    /// Waits until the node matches every endpoint, failing early if `child` exits.
+    /// Waits on ros2-client's match futures: asking a publisher's subscription count
+    /// before its first match makes ros2-client log an error per call.
+    pub(crate) fn wait_matched(&self, child: &mut ChildGuard, limit: Duration) -> anyhow::Result<()> {
         let n = &self.node;
-        self.info.get_subscription_count(n) > 0
-            && self.clouds.get_subscription_count(n) > 0
-            && self.dets.get_subscription_count(n) > 0
-            && self.refined.get_publisher_count(n) > 0
+        let mut all = Box::pin(futures::future::join4(
+            self.info.wait_for_subscription(n),
+            self.clouds.wait_for_subscription(n),
+            self.dets.wait_for_subscription(n),
+            self.refined.wait_for_publisher(n),
+        ));
+        let rt = tokio::runtime::Builder::new_current_thread().enable_time().build()?;
+        let start = Instant::now();
+        loop {
+            if rt.block_on(tokio::time::timeout(Duration::from_millis(200), all.as_mut())).is_ok() {
+                return Ok(());
+            }
+            if let Ok(Some(status)) = child.0.try_wait() {
+                anyhow::bail!("the node exited ({status}) before matching");
+            }
+            anyhow::ensure!(start.elapsed() < limit, "the node did not match within {limit:?}");
+        }
     }
 }
 
 /// A frame of `n` detections (all six categories in turn), clouds on the box faces.
-fn frame(stamp: Time, n: usize, points: usize, rng: &mut rand_chacha::ChaCha8Rng) -> (ObjectCloudArray, Detection3DArray) {
+pub(crate) fn frame(stamp: Time, n: usize, points: usize, rng: &mut rand_chacha::ChaCha8Rng) -> (ObjectCloudArray, Detection3DArray) {
     const CLASSES: [&str; 6] = ["bottle", "bowl", "camera", "can", "laptop", "mug"];
     let h = Header { stamp, frame_id: "camera".into() };
     let mut clouds = Vec::with_capacity(n);
@@ -146,7 +167,8 @@ fn frame(stamp: Time, n: usize, points: usize, rng: &mut rand_chacha::ChaCha8Rng
     (ObjectCloudArray { header: h.clone(), clouds }, Detection3DArray { header: h, detections: dets })
 }
 
-struct ChildGuard(Child);
+/// The node under test, stopped (SIGTERM, then SIGKILL after 2 s) when dropped.
+pub(crate) struct ChildGuard(pub(crate) Child);
 
 impl Drop for ChildGuard {
     fn drop(&mut self) {
@@ -179,14 +201,7 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         .context("starting georef node")?;
     let mut child = ChildGuard(child);
     let rig = Rig::new()?;
-    let start = Instant::now();
-    while !rig.matched() {
-        if let Ok(Some(status)) = child.0.try_wait() {
-            anyhow::bail!("the node exited ({status}) before matching");
-        }
-        anyhow::ensure!(start.elapsed() < Duration::from_secs(60), "the node did not match within 60 s");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    rig.wait_matched(&mut child, Duration::from_secs(60))?;
     std::thread::sleep(Duration::from_millis(300));
     rig.info.publish(CameraInfo::from_camera(Header { stamp: Time { sec: 1, nanosec: 0 }, frame_id: "camera".into() }, &Camera::REAL275))?;
     std::thread::sleep(Duration::from_millis(200));
