@@ -71,11 +71,11 @@ fn halves_expire_by_their_own_arrival_and_every_sample_is_accounted_for() {
     let sent_b = Instant::now();
     rig.dets.publish(b.dets.clone()).unwrap();
     sent_dets += 2;
-    let s = statuses(&rig, Duration::from_secs(5), |s| !of(s, "first").is_empty() && !of(s, "second").is_empty());
+    let s = statuses(&rig, Duration::from_secs(5), |s| !of(s, "first-0").is_empty() && !of(s, "second-0").is_empty());
     let waited = sent_b.elapsed();
-    assert_eq!(of(&s, "first").iter().map(|s| s.code).collect::<Vec<_>>(), [StatusCode::Timeout as u8], "{s:?}");
-    assert!(of(&s, "first")[0].reason.contains("superseded"), "{s:?}");
-    assert_eq!(of(&s, "second").iter().map(|s| s.code).collect::<Vec<_>>(), [StatusCode::Timeout as u8], "{s:?}");
+    assert_eq!(of(&s, "first-0").iter().map(|s| s.code).collect::<Vec<_>>(), [StatusCode::Timeout as u8], "{s:?}");
+    assert!(of(&s, "first-0")[0].reason.contains("superseded"), "{s:?}");
+    assert_eq!(of(&s, "second-0").iter().map(|s| s.code).collect::<Vec<_>>(), [StatusCode::Timeout as u8], "{s:?}");
     assert!(waited < Duration::from_secs(4), "the superseding array timed out only after {waited:?}");
 
     // Item 7: a lone array with a stamp far in the future, then a good frame whose

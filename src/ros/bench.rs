@@ -120,7 +120,8 @@ impl Rig {
         let rt = tokio::runtime::Builder::new_current_thread().enable_time().build()?;
         let start = Instant::now();
         loop {
-            if rt.block_on(tokio::time::timeout(Duration::from_millis(200), all.as_mut())).is_ok() {
+            // The timer must be made inside the runtime.
+            if rt.block_on(async { tokio::time::timeout(Duration::from_millis(200), all.as_mut()).await }).is_ok() {
                 return Ok(());
             }
             if let Ok(Some(status)) = child.0.try_wait() {
