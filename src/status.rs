@@ -30,6 +30,10 @@ pub enum StatusCode {
     NoCameraInfo = 10,
     /// The network produced a non-finite estimate or failed internally.
     Internal = 11,
+    /// A track ended (tracking mode): it aged out, its cloud disappeared, or its
+    /// refined pose fitted the cloud too poorly; the id is not published until a
+    /// detection re-seeds it.
+    TrackLost = 12,
 }
 
 impl StatusCode {
@@ -48,6 +52,7 @@ impl StatusCode {
             StatusCode::Dropped => "dropped",
             StatusCode::NoCameraInfo => "no_camera_info",
             StatusCode::Internal => "internal",
+            StatusCode::TrackLost => "track_lost",
         }
     }
 }

@@ -172,6 +172,10 @@ fn write_sample_bag(path: &std::path::Path) -> Vec<serde_json::Value> {
                 sec: 0,
                 nanosec: 42_000_000
             },
+            init_source: georef::msgs::georef_msgs::SOURCE_TRACK,
+            frames_since_detection: 3,
+            fit_inlier_fraction: 0.75,
+            fit_mean_distance_m: 0.004,
         }
     );
     put!(

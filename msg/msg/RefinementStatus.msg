@@ -14,6 +14,11 @@ uint8 TIMEOUT = 8
 uint8 DROPPED = 9
 uint8 NO_CAMERA_INFO = 10
 uint8 INTERNAL = 11
+uint8 TRACK_LOST = 12
+
+# Where the refinement's initial estimate came from (`init_source`).
+uint8 SOURCE_DETECTION = 0
+uint8 SOURCE_TRACK = 1
 
 # The header of the frame the detection came with.
 std_msgs/Header header
@@ -41,3 +46,18 @@ float64[] translation_change_m
 
 # Wall time spent refining the frame's batch, shared by its detections.
 builtin_interfaces/Duration elapsed
+
+# SOURCE_DETECTION: the initial estimate is this frame's detection;
+# SOURCE_TRACK: the id had no detection in this frame and was refined from its
+# previous refined pose and size (tracking mode).
+uint8 init_source
+
+# Frames of this id since its last detection: 0 on a detection, 1 on the first
+# tracked frame after it, and so on.
+uint32 frames_since_detection
+
+# Geometric consistency of the refined pose (not a probability): the fraction
+# of the observed points within 1 cm of the scaled category prior's surface,
+# and their mean distance to it in metres. Both 0 when code is not OK.
+float64 fit_inlier_fraction
+float64 fit_mean_distance_m

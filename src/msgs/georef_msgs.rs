@@ -46,7 +46,21 @@ pub struct RefinementStatus {
     pub translation_change_m: Vec<f64>,
     /// Time spent on the frame's batch.
     pub elapsed: Duration,
+    /// [`SOURCE_DETECTION`] or [`SOURCE_TRACK`]: where the initial estimate came from.
+    pub init_source: u8,
+    /// Frames of this id since its last detection (0 on a detection).
+    pub frames_since_detection: u32,
+    /// Fraction of the observed points within 1 cm of the scaled prior's surface at
+    /// the refined pose (0 when not refined).
+    pub fit_inlier_fraction: f64,
+    /// Their mean distance to that surface, metres (0 when not refined).
+    pub fit_mean_distance_m: f64,
 }
+
+/// `init_source`: the initial estimate is the frame's detection.
+pub const SOURCE_DETECTION: u8 = 0;
+/// `init_source`: the initial estimate is the id's previous refined pose (tracking).
+pub const SOURCE_TRACK: u8 = 1;
 
 impl RefinementStatus {
     /// The code as a [`StatusCode`], `None` for a value no constant names.
@@ -56,7 +70,7 @@ impl RefinementStatus {
 }
 
 /// Every [`StatusCode`], in value order (the `.msg` constants).
-pub const STATUS_CODES: [StatusCode; 12] = [
+pub const STATUS_CODES: [StatusCode; 13] = [
     StatusCode::Ok,
     StatusCode::EmptyCloud,
     StatusCode::UnknownClass,
@@ -69,6 +83,7 @@ pub const STATUS_CODES: [StatusCode; 12] = [
     StatusCode::Dropped,
     StatusCode::NoCameraInfo,
     StatusCode::Internal,
+    StatusCode::TrackLost,
 ];
 
 /// The definition of [`ObjectCloud`] (the interface package's file).
@@ -103,17 +118,31 @@ ros_message!(RefinementStatus, REFINEMENT_STATUS);
 mod tests {
     use super::*;
 
-    /// The `.msg` constants must be the `StatusCode` values, name for name.
+    /// The `.msg` constants must be the `StatusCode` values, name for name, and the
+    /// `SOURCE_*` constants ours.
     #[test]
     fn status_constants_match_status_codes() {
         let mut constants = Vec::new();
+        let mut sources = Vec::new();
         for line in REFINEMENT_STATUS.text.lines() {
             let line = line.split('#').next().unwrap().trim();
             if let Some((lhs, value)) = line.split_once('=') {
                 let name = lhs.split_whitespace().nth(1).unwrap().to_string();
-                constants.push((name, value.trim().parse::<u8>().unwrap()));
+                let value = value.trim().parse::<u8>().unwrap();
+                if name.starts_with("SOURCE_") {
+                    sources.push((name, value));
+                } else {
+                    constants.push((name, value));
+                }
             }
         }
+        assert_eq!(
+            sources,
+            [
+                ("SOURCE_DETECTION".to_string(), SOURCE_DETECTION),
+                ("SOURCE_TRACK".to_string(), SOURCE_TRACK)
+            ]
+        );
         let expected: Vec<(String, u8)> = STATUS_CODES
             .iter()
             .map(|c| (c.name().to_ascii_uppercase(), *c as u8))
@@ -133,7 +162,8 @@ mod tests {
                 | StatusCode::Timeout
                 | StatusCode::Dropped
                 | StatusCode::NoCameraInfo
-                | StatusCode::Internal => {}
+                | StatusCode::Internal
+                | StatusCode::TrackLost => {}
             }
         }
         let s = RefinementStatus {

@@ -163,6 +163,10 @@ class RefinementStatus(IdlStruct, typename="georef_msgs::msg::dds_::RefinementSt
     rotation_change_deg: t.sequence[t.float64]
     translation_change_m: t.sequence[t.float64]
     elapsed: Duration
+    init_source: t.uint8
+    frames_since_detection: t.uint32
+    fit_inlier_fraction: t.float64
+    fit_mean_distance_m: t.float64
 
 
 def camera_info(header, fx=591.0125, fy=590.16775, cx=322.525, cy=244.11084, w=640, h=480):
