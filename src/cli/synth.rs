@@ -6,6 +6,12 @@
 //! `/georef/ground_truth` (score 1; for mugs `results[1]` is the hypothesis
 //! `handle_visible` with score 1 or 0). A detection and its ground truth share an id,
 //! `<frame>-<object>`. See docs/synth.md.
+//!
+//! With `--sequence MOTION` it renders camera sequences instead (30 Hz stamps): each
+//! of `--sequences` static scenes is seen along a hand-held or robot-arm path, with
+//! clouds and ground truth every frame and detections every `--detect-every`-th frame
+//! (an empty Detection3DArray on the others, as docs/bag-layout.md asks of trackers'
+//! inputs). Ids are `s<sequence>/o<object>`, stable across a sequence's frames.
 
 use anyhow::{bail, Context};
 use georef::bag::{BagWriter, Qos};
@@ -19,6 +25,7 @@ use georef::msgs::pointcloud::encode_xyz;
 use georef::msgs::sensor_msgs::CameraInfo;
 use georef::msgs::std_msgs::Header;
 use georef::msgs::vision_msgs::Detection3DArray;
+use georef::synth::sequence::{Motion, SequenceConfig, SequenceGenerator};
 use georef::synth::{Frame, ModelLibrary, SceneConfig, SceneGenerator, Split};
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -93,6 +100,19 @@ pub struct Args {
     /// Probability of an outlier initial estimate.
     #[arg(long)]
     outlier_prob: Option<f64>,
+    /// Render camera sequences moving `hand-held` or `robot-arm`-like around static
+    /// scenes; `--frames` is then the frames of each sequence.
+    #[arg(long)]
+    sequence: Option<Motion>,
+    /// Sequences (each its own scene and path), with `--sequence`.
+    #[arg(long, default_value_t = 1, requires = "sequence")]
+    sequences: u64,
+    /// Publish detections on every N-th frame only, with `--sequence`.
+    #[arg(long, default_value_t = 10, requires = "sequence")]
+    detect_every: u64,
+    /// Frame rate of a sequence, with `--sequence`.
+    #[arg(long, default_value_t = 30.0, requires = "sequence")]
+    fps: f64,
 }
 
 impl Args {
@@ -153,18 +173,27 @@ impl Args {
     }
 }
 
-/// Runs `georef synth`.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = args.config()?;
-    let library = ModelLibrary::load(&args.models)
-        .with_context(|| format!("loading the object models from {}", args.models.display()))?;
-    let generator = SceneGenerator::new(&library, cfg)?;
+/// The bag with the four input topics declared.
+fn create_writer(args: &Args) -> anyhow::Result<BagWriter> {
     let mut writer = BagWriter::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let latched = Qos { durability: georef::bag::Durability::TransientLocal, depth: 1, ..Qos::default() };
     writer.add_topic::<CameraInfo>(TOPIC_CAMERA_INFO, &latched)?;
     writer.add_topic::<ObjectCloudArray>(TOPIC_OBJECT_CLOUDS, &Qos::default())?;
     writer.add_topic::<Detection3DArray>(TOPIC_DETECTIONS, &Qos::default())?;
     writer.add_topic::<Detection3DArray>(TOPIC_GROUND_TRUTH, &Qos::default())?;
+    Ok(writer)
+}
+
+/// Runs `georef synth`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = args.config()?;
+    let library = ModelLibrary::load(&args.models)
+        .with_context(|| format!("loading the object models from {}", args.models.display()))?;
+    if let Some(motion) = args.sequence {
+        return run_sequences(&args, &library, cfg, motion);
+    }
+    let generator = SceneGenerator::new(&library, cfg)?;
+    let mut writer = create_writer(&args)?;
     let progress = indicatif::ProgressBar::new(args.frames);
     let start_ns = u64::from(args.start_sec) * 1_000_000_000;
     let (mut detections, mut points) = (0usize, 0usize);
@@ -175,7 +204,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for frame in &frames {
             let stamp_ns = start_ns + frame.index * FRAME_PERIOD_NS;
             let header = Header { stamp: Time::from_nanos(stamp_ns), frame_id: FRAME_ID.to_string() };
-            let msgs = frame_messages(frame, &header);
+            let msgs = frame_messages(frame, &header, &|k| format!("{}-{k}", frame.index), true);
             writer.write(TOPIC_CAMERA_INFO, stamp_ns, &msgs.camera_info)?;
             writer.write(TOPIC_OBJECT_CLOUDS, stamp_ns, &msgs.clouds)?;
             writer.write(TOPIC_DETECTIONS, stamp_ns, &msgs.detections)?;
@@ -206,12 +235,15 @@ struct FrameMessages {
     ground_truth: Detection3DArray,
 }
 
-fn frame_messages(frame: &Frame, header: &Header) -> FrameMessages {
-    let id = |k: usize| format!("{}-{k}", frame.index);
+/// A frame's messages; `id` names object `k` of the frame, `detected` says whether its
+/// detections are published (else the array is empty).
+fn frame_messages(frame: &Frame, header: &Header, id: &dyn Fn(usize) -> String, detected: bool) -> FrameMessages {
     let objects = frame.objects.iter().enumerate();
     let clouds = objects.clone().map(|(k, o)| ObjectCloud { id: id(k), cloud: encode_xyz(header.clone(), &o.points) });
-    let detections =
-        objects.clone().map(|(k, o)| detection_message(header, &id(k), o.category.name(), &o.initial, o.score));
+    let detections = objects
+        .clone()
+        .filter(|_| detected)
+        .map(|(k, o)| detection_message(header, &id(k), o.category.name(), &o.initial, o.score));
     let ground_truth = objects.map(|(k, o)| {
         let truth = GroundTruthObject {
             id: id(k),
@@ -227,4 +259,71 @@ fn frame_messages(frame: &Frame, header: &Header) -> FrameMessages {
         detections: Detection3DArray { header: header.clone(), detections: detections.collect() },
         ground_truth: Detection3DArray { header: header.clone(), detections: ground_truth.collect() },
     }
+}
+
+/// Stamps of a sequence's frames are this far apart at 30 Hz; sequences are
+/// separated by a gap longer than any track age, so no track survives a scene change.
+const SEQUENCE_GAP_NS: u64 = 5_000_000_000;
+
+/// `georef synth --sequence`: `--sequences` camera sequences of `--frames` frames.
+fn run_sequences(args: &Args, library: &ModelLibrary, cfg: SceneConfig, motion: Motion) -> anyhow::Result<()> {
+    if args.frames > georef::synth::sequence::MAX_SEQUENCE_FRAMES || args.sequences == 0 || args.sequences > 10_000 {
+        bail!("--sequences {} must be within 1..=10000", args.sequences);
+    }
+    if args.frames.saturating_mul(args.sequences) > MAX_FRAMES {
+        bail!("--frames × --sequences must be at most {MAX_FRAMES}");
+    }
+    let mut writer = create_writer(args)?;
+    let progress = indicatif::ProgressBar::new(args.frames * args.sequences);
+    let period_ns = (1e9 / args.fps).round() as u64;
+    let mut stamp0 = u64::from(args.start_sec) * 1_000_000_000;
+    let (mut detections, mut points, mut tracked) = (0usize, 0usize, 0usize);
+    for k in 0..args.sequences {
+        let seq = SequenceConfig { motion, fps: args.fps, detect_every: args.detect_every, index: k };
+        let generator = SequenceGenerator::new(library, cfg.clone(), seq)?;
+        let mut first = 0;
+        while first < args.frames {
+            let last = (first + BATCH as u64).min(args.frames);
+            let frames: Vec<_> = (first..last).into_par_iter().map(|i| generator.frame(i)).collect();
+            for f in &frames {
+                let stamp_ns = stamp0 + f.frame.index * period_ns;
+                let header = Header { stamp: Time::from_nanos(stamp_ns), frame_id: FRAME_ID.to_string() };
+                let objects = &f.frame.objects;
+                let msgs = frame_messages(&f.frame, &header, &|i| format!("s{k}/o{}", objects[i].slot), f.detected);
+                writer.write(TOPIC_CAMERA_INFO, stamp_ns, &msgs.camera_info)?;
+                writer.write(TOPIC_OBJECT_CLOUDS, stamp_ns, &msgs.clouds)?;
+                writer.write(TOPIC_DETECTIONS, stamp_ns, &msgs.detections)?;
+                writer.write(TOPIC_GROUND_TRUTH, stamp_ns, &msgs.ground_truth)?;
+                detections += msgs.detections.detections.len();
+                tracked += objects.len() - msgs.detections.detections.len();
+                points += objects.iter().map(|o| o.points.len()).sum::<usize>();
+            }
+            progress.inc(last - first);
+            first = last;
+        }
+        let m = generator.motion_stats(args.frames);
+        progress.suspend(|| {
+            eprintln!(
+                "sequence {k}: {} objects, camera {:.3} m/s mean ({:.3} max), {:.1} deg/s mean ({:.1} max)",
+                generator.objects(),
+                m.mean_linear,
+                m.max_linear,
+                m.mean_angular,
+                m.max_angular
+            )
+        });
+        stamp0 += args.frames * period_ns + SEQUENCE_GAP_NS;
+    }
+    progress.finish_and_clear();
+    writer.finish().with_context(|| format!("finishing {}", args.out.display()))?;
+    eprintln!(
+        "wrote {}: {} sequences ({motion}) of {} frames at {} Hz, {detections} detections, {tracked} clouds without detection, {points} points ({} split, seed {})",
+        args.out.display(),
+        args.sequences,
+        args.frames,
+        args.fps,
+        args.split,
+        args.seed
+    );
+    Ok(())
 }

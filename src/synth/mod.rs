@@ -5,13 +5,15 @@
 //! ([`render`]), distance-dependent depth noise and missing pixels, perturbed
 //! segmentation masks and SPD-like initial estimates ([`noise`]). Frames are a pure
 //! function of the seed and the frame index, so training can draw them on the fly
-//! and bags are reproducible. [`observe`] renders one object at a given pose.
+//! and bags are reproducible. [`observe`] renders one object at a given pose;
+//! [`sequence`] moves a camera around one static scene.
 //! `docs/synth.md` states the method and every default.
 
 pub mod model;
 pub mod noise;
 pub mod render;
 pub mod scene;
+pub mod sequence;
 pub mod surface;
 
 pub use model::{ModelError, ModelLibrary, ObjectModel, Split};

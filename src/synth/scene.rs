@@ -186,6 +186,9 @@ impl SceneConfig {
 pub struct SceneObject {
     /// The instance name.
     pub instance: String,
+    /// Its index in the scene's placement order: the same object in every frame of a
+    /// sequence ([`crate::synth::sequence`]), whichever objects are in view.
+    pub slot: usize,
     /// Its category.
     pub category: Category,
     /// The ground-truth pose and size (size = the instance's `size_m`).
@@ -257,19 +260,24 @@ impl SceneGenerator {
     /// Frame `index`: a pure function of the seed and the index, so frames can be
     /// generated in any order or in parallel.
     pub fn frame(&self, index: u64) -> Frame {
-        let cfg = &self.config;
-        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+        let mut rng = ChaCha8Rng::seed_from_u64(self.config.seed);
         rng.set_stream(index);
-        let camera = cfg.camera;
+        let world = self.place(&mut rng);
+        let (r_cw, centre) = self.pick_camera(&world, &mut rng);
+        self.view(index, &world, &r_cw, &centre, &mut rng)
+    }
 
-        // Objects upright on the table (world z up), random yaw, non-overlapping footprints.
+    /// Objects upright on the table (world z up), random yaw, non-overlapping
+    /// footprints: (model index, rotation, position) in placement order.
+    pub(crate) fn place<R: Rng + ?Sized>(&self, rng: &mut R) -> Vec<WorldObject> {
+        let cfg = &self.config;
         let wanted = rng.random_range(cfg.objects_min..=cfg.objects_max);
         let picks: Vec<usize> = if wanted <= self.models.len() {
-            rand::seq::index::sample(&mut rng, self.models.len(), wanted).into_vec()
+            rand::seq::index::sample(rng, self.models.len(), wanted).into_vec()
         } else {
             (0..wanted).map(|_| rng.random_range(0..self.models.len())).collect()
         };
-        let mut placed_world: Vec<(usize, Matrix3<f64>, Vector3<f64>)> = Vec::new();
+        let mut placed_world: Vec<WorldObject> = Vec::new();
         for mi in picks {
             let m = &self.models[mi];
             let radius = m.footprint_radius() as f64;
@@ -291,9 +299,14 @@ impl SceneGenerator {
                 }
             }
         }
+        placed_world
+    }
 
-        // The camera: looking at the objects' centroid from a random elevation, azimuth
-        // and distance; the attempt that keeps the most objects in range wins.
+    /// The camera (world-to-camera rotation, centre): looking at the objects' centroid
+    /// from a random elevation, azimuth and distance; the attempt that keeps the most
+    /// objects in range wins.
+    fn pick_camera<R: Rng + ?Sized>(&self, placed_world: &[WorldObject], rng: &mut R) -> (Matrix3<f64>, Vector3<f64>) {
+        let cfg = &self.config;
         let centroid = placed_world.iter().map(|(_, _, p)| p).sum::<Vector3<f64>>() / placed_world.len().max(1) as f64;
         let mut best: Option<(usize, Matrix3<f64>, Vector3<f64>)> = None;
         for _ in 0..50 {
@@ -303,12 +316,8 @@ impl SceneGenerator {
             let dist = rng.random_range(cfg.distance_min_m..cfg.distance_max_m);
             let look = centroid + Vector3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), 0.0);
             let centre = look + dist * Vector3::new(elev.cos() * azim.cos(), elev.cos() * azim.sin(), elev.sin());
-            let forward = (look - centre).normalize();
-            let right = forward.cross(&Vector3::z()).normalize();
-            let down = forward.cross(&right);
-            let r_cw = Matrix3::from_rows(&[right.transpose(), down.transpose(), forward.transpose()]);
-            let r_cw = Rotation3::from_axis_angle(&Vector3::z_axis(), roll).matrix() * r_cw;
-            let kept = placed_world.iter().filter(|(_, _, p)| in_view(cfg, &(r_cw * (p - centre)))).count();
+            let r_cw = look_at(&look, &centre, roll);
+            let kept = self.in_view_count(placed_world, &r_cw, &centre);
             if best.as_ref().is_none_or(|b| kept > b.0) {
                 best = Some((kept, r_cw, centre));
             }
@@ -317,32 +326,56 @@ impl SceneGenerator {
             }
         }
         let (_, r_cw, centre) = best.unwrap_or((0, Matrix3::identity(), Vector3::new(0.0, 0.0, 1.0)));
-        let instances: Vec<(&ObjectModel, Matrix3<f64>, Vector3<f64>)> = placed_world
+        (r_cw, centre)
+    }
+
+    /// How many of the objects a camera keeps within range and inside the image margin.
+    pub(crate) fn in_view_count(&self, placed_world: &[WorldObject], r_cw: &Matrix3<f64>, centre: &Vector3<f64>) -> usize {
+        placed_world.iter().filter(|(_, _, p)| in_view(&self.config, &(r_cw * (p - centre)))).count()
+    }
+
+    /// Renders the placed objects from one camera (world-to-camera rotation `r_cw`,
+    /// centre `centre`), with the sensor, mask and initial-estimate noise drawn from `rng`.
+    pub(crate) fn view<R: Rng + ?Sized>(
+        &self,
+        index: u64,
+        placed_world: &[WorldObject],
+        r_cw: &Matrix3<f64>,
+        centre: &Vector3<f64>,
+        rng: &mut R,
+    ) -> Frame {
+        let cfg = &self.config;
+        let camera = cfg.camera;
+        let instances: Vec<(usize, &ObjectModel, Matrix3<f64>, Vector3<f64>)> = placed_world
             .iter()
-            .map(|(mi, r, p)| (&self.models[*mi], r_cw * r, r_cw * (p - centre)))
-            .filter(|(_, _, t)| in_view(cfg, t))
+            .enumerate()
+            .map(|(slot, (mi, r, p))| (slot, &self.models[*mi], r_cw * r, r_cw * (p - centre)))
+            .filter(|(_, _, _, t)| in_view(cfg, t))
             .collect();
-        let placed: Vec<Placed<'_>> =
-            instances.iter().map(|(m, r, t)| Placed { surfels: &m.surfels, rotation: *r, translation: *t }).collect();
+        let placed: Vec<Placed<'_>> = instances
+            .iter()
+            .map(|(_, m, r, t)| Placed { surfels: &m.surfels, rotation: *r, translation: *t })
+            .collect();
         let up = r_cw * Vector3::z();
         let table = Plane { normal: up, offset: up.dot(&(r_cw * -centre)) };
         let full = Viewport::full(&camera);
         let rendered = render::render(&camera, full, Some(&table), &placed, cfg.splat_scale, MAX_RANGE_M);
-        let depth = cfg.sensor.apply(&rendered, &mut rng);
+        let depth = cfg.sensor.apply(&rendered, rng);
 
         let mut objects = Vec::new();
-        for (oi, (p, (model, _, _))) in placed.iter().zip(&instances).enumerate() {
+        for (oi, (p, (slot, model, _, _))) in placed.iter().zip(&instances).enumerate() {
             let model: &ObjectModel = model;
             let visible = object_pixels(&rendered, oi);
             let handle_visible = handle_visibility(model, &rendered, oi);
-            let (points, mask_pixels) = masked_cloud(cfg, &camera, &rendered, &depth, oi, &mut rng);
+            let (points, mask_pixels) = masked_cloud(cfg, &camera, &rendered, &depth, oi, rng);
             let gt = PoseEstimate { rotation: p.rotation, translation: p.translation, size: model.size };
-            let initial = cfg.init.sample(&gt, &mut rng);
+            let initial = cfg.init.sample(&gt, rng);
             if points.len() < cfg.min_points.max(1) || visible < cfg.min_points {
                 continue;
             }
             objects.push(SceneObject {
                 instance: model.name.clone(),
+                slot: *slot,
                 category: model.category,
                 gt,
                 handle_visible,
@@ -354,6 +387,19 @@ impl SceneGenerator {
         }
         Frame { index, camera, depth, objects }
     }
+}
+
+/// A placed object in the world frame (z up): model index, rotation, position.
+pub(crate) type WorldObject = (usize, Matrix3<f64>, Vector3<f64>);
+
+/// The world-to-camera rotation of a camera at `centre` looking at `look` (OpenCV
+/// optical frame, image rows along the world's down), rolled by `roll` radians.
+pub(crate) fn look_at(look: &Vector3<f64>, centre: &Vector3<f64>, roll: f64) -> Matrix3<f64> {
+    let forward = (look - centre).normalize();
+    let right = forward.cross(&Vector3::z()).normalize();
+    let down = forward.cross(&right);
+    let r_cw = Matrix3::from_rows(&[right.transpose(), down.transpose(), forward.transpose()]);
+    Rotation3::from_axis_angle(&Vector3::z_axis(), roll).matrix() * r_cw
 }
 
 /// Whether an object centre (camera frame) is within the distance range and projects
