@@ -15,6 +15,9 @@ georef_refiner:
     output_qos: reliable
     diagnostics_period: 1.0    # seconds
     seed: 0
+    tracking: false            # refine clouds without detection from their id's last pose
+    track_max_age_ms: 500      # a track older than this is lost (TRACK_LOST)
+    track_min_fit: 0.5         # fit inlier fraction under this ends a track (TRACK_LOST)
     priors:
       bottle: config/priors/bottle.ply
       bowl: config/priors/bowl.ply

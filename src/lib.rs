@@ -21,4 +21,5 @@ pub mod replay;
 pub mod ros;
 pub mod status;
 pub mod synth;
+pub mod track;
 pub mod train;

@@ -6,6 +6,8 @@
 //! `/georef/refined`, one `/georef/status` per detection and `/georef/markers`, logged
 //! at the log time of the input message that completed the frame. Input messages on
 //! those three topics (a bag that was replayed before) are replaced, not copied.
+//! With [`ReplayOptions::tracking`] clouds without detection are tracked
+//! ([`crate::track`]), exactly as the node's `tracking` parameter does.
 
 use crate::bag::{BagError, BagMessage, BagReader, BagWriter};
 use crate::eval::{evaluate, FrameEval, GroundTruth, Metrics, Prediction};
@@ -21,6 +23,7 @@ use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::refine::{PoseRefiner, RefineOptions};
 use crate::status::StatusCode;
+use crate::track::{TrackPlan, Tracker, TrackerConfig};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufReader, Read};
@@ -36,6 +39,8 @@ pub struct ReplayOptions {
     pub refine: RefineOptions,
     /// Incomplete frames the pairer may hold before giving up on the oldest.
     pub max_pending: usize,
+    /// Tracking mode ([`crate::track`]) with these limits; `None`: detections only.
+    pub tracking: Option<TrackerConfig>,
 }
 
 impl Default for ReplayOptions {
@@ -43,6 +48,7 @@ impl Default for ReplayOptions {
         ReplayOptions {
             refine: RefineOptions::default(),
             max_pending: 64,
+            tracking: None,
         }
     }
 }
@@ -145,7 +151,7 @@ pub enum ReplayError {
 #[derive(Default)]
 struct EvalFrame {
     gt: Option<Vec<GroundTruth>>,
-    /// Initial predictions with their ids.
+    /// Initial predictions with their ids (detections, then tracked clouds).
     initial: Vec<(String, Prediction)>,
     /// Refined trajectories by detection id.
     trajectories: HashMap<String, Vec<PoseEstimate>>,
@@ -171,6 +177,7 @@ struct Run<'a> {
     out: BagWriter,
     summary: ReplaySummary,
     eval: BTreeMap<Time, EvalFrame>,
+    tracker: Option<Tracker>,
 }
 
 const MAX_PROBLEMS: usize = 10;
@@ -188,8 +195,12 @@ impl Run<'_> {
     }
 
     fn frames(&mut self, frames: Vec<Frame>, log_time: u64) -> Result<(), ReplayError> {
-        for frame in frames {
-            let results = match (&frame.camera, frame.detections.is_empty()) {
+        for mut frame in frames {
+            let plan = match &mut self.tracker {
+                Some(t) => t.seed(&mut frame),
+                None => TrackPlan::default(),
+            };
+            let mut results = match (&frame.camera, frame.detections.is_empty()) {
                 (Some(camera), false) => {
                     let start = Instant::now();
                     let r =
@@ -200,8 +211,26 @@ impl Run<'_> {
                 }
                 _ => (Vec::new(), std::time::Duration::ZERO),
             };
-            let out = frame_outputs(&frame, &results.0, results.1);
+            if let Some(t) = &mut self.tracker {
+                t.update(&frame, &plan, &mut results.0);
+            }
+            let mut out = frame_outputs(&frame, &results.0, results.1);
+            Tracker::annotate(&plan, &mut out);
             if let Some(ev) = self.eval.get_mut(&frame.header.stamp) {
+                // Tracked clouds are predictions too, seeded from their track.
+                for (det, score) in frame.detections.iter().zip(&frame.scores) {
+                    if plan.frames_since_detection(&det.id).is_none() {
+                        continue;
+                    }
+                    if let Ok(category) = det.class.parse::<Category>() {
+                        let p = Prediction {
+                            category,
+                            pose: det.initial,
+                            score: *score,
+                        };
+                        ev.initial.push((det.id.clone(), p));
+                    }
+                }
                 for r in results.0.iter().flatten() {
                     ev.trajectories.insert(r.id.clone(), r.trajectory.clone());
                 }
@@ -356,6 +385,7 @@ pub fn replay(
         out: BagWriter::create(output)?,
         summary: ReplaySummary::default(),
         eval: BTreeMap::new(),
+        tracker: options.tracking.map(Tracker::new),
     };
     let mut pairer = Pairer::new(options.max_pending);
     let mut last_time = 0;

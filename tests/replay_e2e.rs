@@ -162,6 +162,7 @@ fn options() -> ReplayOptions {
             seed: 3,
         },
         max_pending: 8,
+        tracking: None,
     }
 }
 

@@ -8,6 +8,7 @@ use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
 use georef::refine::{GeoRefRefiner, PoseRefiner, RefineOptions};
 use georef::replay::{replay, ReplayOptions};
+use georef::track::TrackerConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
@@ -106,6 +107,16 @@ pub struct Args {
     /// Incomplete frames held while pairing before the oldest is given up.
     #[arg(long, default_value_t = 64)]
     pub max_pending: usize,
+    /// Tracking mode: refine a cloud without detection from its id's last refined pose
+    /// (as the node's `tracking` parameter; docs/bag-layout.md states the id contract).
+    #[arg(long)]
+    pub tracking: bool,
+    /// With --tracking: a track whose last refined pose is older than this is lost.
+    #[arg(long, default_value_t = 500, requires = "tracking")]
+    pub track_max_age_ms: u64,
+    /// With --tracking: a fit inlier fraction under this ends a track.
+    #[arg(long, default_value_t = 0.5, requires = "tracking")]
+    pub track_min_fit: f64,
     /// The refiner.
     #[command(flatten)]
     pub refiner: RefinerArgs,
@@ -116,6 +127,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.input == args.out {
         bail!("--out must differ from the input bag");
     }
+    if !(0.0..=1.0).contains(&args.track_min_fit) {
+        bail!("--track-min-fit {} must be within 0..=1", args.track_min_fit);
+    }
     let refiner = args.refiner.build()?;
     let options = ReplayOptions {
         refine: RefineOptions {
@@ -123,6 +137,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             seed: args.seed,
         },
         max_pending: args.max_pending,
+        tracking: args.tracking.then_some(TrackerConfig {
+            max_age: std::time::Duration::from_millis(args.track_max_age_ms),
+            min_fit: args.track_min_fit,
+        }),
     };
     let bar = ProgressBar::new(0);
     bar.set_style(

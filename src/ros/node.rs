@@ -13,6 +13,7 @@ use crate::msgs::std_msgs::Header;
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::msgs::visualization_msgs::MarkerArray;
 use crate::frame::{frame_outputs, Frame, Pairer};
+use crate::track::{TrackPlan, Tracker};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::RosMessage;
 use crate::refine::{PoseRefiner, RefineOptions};
@@ -404,11 +405,20 @@ fn drop_frame(p: Pending, outputs: &Outputs, stats: &Stats) {
 
 /// Takes frames off the queue and refines them, until the queue is closed.
 fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &SharedRefiner, outputs: &Outputs, stats: &Stats) {
-    while let Some(p) = queue.pop_blocking() {
+    // Frames reach the worker in the order they were paired, as `georef replay` sees them.
+    let mut tracker = Tracker::new(params.settings().tracker);
+    while let Some(mut p) = queue.pop_blocking() {
         stats.set_queue_depth(queue.len());
         let settings = params.settings();
         let options = RefineOptions { iterations: settings.iterations, seed: settings.seed };
         let started = Instant::now();
+        tracker.set_config(settings.tracker);
+        let plan = if settings.tracking {
+            tracker.seed(&mut p.frame)
+        } else {
+            tracker.clear();
+            TrackPlan::default()
+        };
         let mut results = Vec::with_capacity(p.frame.detections.len());
         if let Some(camera) = &p.frame.camera {
             let r = refiner.read().unwrap_or_else(|e| e.into_inner());
@@ -418,7 +428,11 @@ fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &Sha
                 results.extend(r.refine_batch(camera, chunk, &options));
             }
         }
-        let out = frame_outputs(&p.frame, &results, started.elapsed());
+        if settings.tracking {
+            tracker.update(&p.frame, &plan, &mut results);
+        }
+        let mut out = frame_outputs(&p.frame, &results, started.elapsed());
+        Tracker::annotate(&plan, &mut out);
         tracing::debug!(
             "frame {}.{:09}: {} refined, {} statuses in {:.1} ms",
             p.frame.header.stamp.sec,

@@ -60,6 +60,10 @@ pub struct Settings {
     pub diagnostics_period: Duration,
     /// Seed of the ball sampling (results are reproducible for a given seed).
     pub seed: u64,
+    /// Tracking mode: clouds without detection are refined from their id's last pose.
+    pub tracking: bool,
+    /// When tracks end (tracking mode).
+    pub tracker: crate::track::TrackerConfig,
 }
 
 /// How a parameter's value is constrained.
@@ -69,6 +73,7 @@ enum Kind {
     Double { min: f64, max: f64 },
     Choice(&'static [&'static str]),
     Path,
+    Bool,
 }
 
 /// One declared parameter.
@@ -123,6 +128,12 @@ impl ParamTable {
                 Kind::Double { min: 0.05, max: 60.0 }, false, Double(1.0)),
             spec("seed", "Seed of the ball sampling of observed points.",
                 Kind::Integer { min: 0, max: i64::MAX }, false, Integer(0)),
+            spec("tracking", "Refine a cloud without detection from its id's last refined pose (ids must be stable across frames); off ends every track.",
+                Kind::Bool, false, Bool(false)),
+            spec("track_max_age_ms", "A track whose last refined pose is older than this (header stamps) is lost.",
+                Kind::Integer { min: 1, max: 60_000 }, false, Integer(500)),
+            spec("track_min_fit", "A refinement whose fit inlier fraction is under this ends its id's track (TRACK_LOST); 0 keeps every track.",
+                Kind::Double { min: 0.0, max: 1.0 }, false, Double(0.5)),
         ];
         for c in Category::ALL {
             specs.push(spec(
@@ -177,6 +188,7 @@ impl ParamTable {
                     return Err(format!("{name} must be a file path"));
                 }
             }
+            (Kind::Bool, ParameterValue::Boolean(_)) => {}
             _ => return Err(mismatch()),
         }
         Ok(())
@@ -237,6 +249,11 @@ impl ParamTable {
             output_qos: QosChoice::parse(&string("output_qos")).unwrap_or(QosChoice::Reliable),
             diagnostics_period: Duration::from_secs_f64(double("diagnostics_period")),
             seed: int("seed") as u64,
+            tracking: matches!(self.value("tracking"), ParameterValue::Boolean(true)),
+            tracker: crate::track::TrackerConfig {
+                max_age: Duration::from_millis(int("track_max_age_ms") as u64),
+                min_fit: double("track_min_fit"),
+            },
         }
     }
 
@@ -256,6 +273,7 @@ impl ParamTable {
             ),
             Kind::Choice(c) => (NumericRange::NotSpecified, format!("one of: {}", c.join(", "))),
             Kind::Path => (NumericRange::NotSpecified, "a readable file path".to_string()),
+            Kind::Bool => (NumericRange::NotSpecified, "true or false".to_string()),
         };
         ParameterDescriptor {
             name: s.name.clone(),
@@ -320,6 +338,16 @@ mod tests {
         assert!(t.set("frame_policy", ParameterValue::String("some".into())).is_err());
         assert!(t.set("input_qos", ParameterValue::String("sensor_data".into())).unwrap_err().contains("read-only"));
         assert!(t.set("nope", ParameterValue::Integer(1)).unwrap_err().contains("not declared"));
+        assert!(!s.tracking);
+        assert!(t.set("tracking", ParameterValue::Integer(1)).unwrap_err().contains("Boolean"));
+        assert!(t.set("track_min_fit", ParameterValue::Double(1.5)).is_err());
+        t.set("tracking", ParameterValue::Boolean(true)).unwrap();
+        t.set("track_max_age_ms", ParameterValue::Integer(250)).unwrap();
+        t.set("track_min_fit", ParameterValue::Double(0.25)).unwrap();
+        let s = t.settings();
+        assert!(s.tracking);
+        assert_eq!(s.tracker.max_age, Duration::from_millis(250));
+        assert_eq!(s.tracker.min_fit, 0.25);
         t.set("iterations", ParameterValue::Integer(2)).unwrap();
         t.set("frame_policy", ParameterValue::String("all".into())).unwrap();
         t.set_initial("input_qos", ParameterValue::String("sensor_data".into())).unwrap();
