@@ -65,7 +65,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, None) => anyhow::bail!("give a bag or --json FILE"),
     };
     let metrics = eval::evaluate(&frames);
-    print(&metrics, args.format)
+    print(&metrics, args.format)?;
+    if let (Some(bag), Format::Table, true) = (&args.bag, args.format, args.predictions == georef::frame::TOPIC_REFINED) {
+        // A replay that tracked: how the estimates hold up between detections.
+        if let Ok(seq) = eval::sequence::sequence_from_bag(bag) {
+            if seq.tracked_statuses > 0 {
+                println!("\nby frames since detection (mean over the categories present, %):");
+                print!("{}", seq.bucket_table(&eval::sequence::Variant::ALL));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {

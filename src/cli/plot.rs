@@ -4,6 +4,7 @@
 use super::replay::{Method, RefinerArgs};
 use georef::replay::{replay, ReplayOptions};
 use anyhow::{bail, Context};
+use georef::eval::sequence::{present_mean, sequence_from_bag, Sequence, Variant, BUCKETS};
 use georef::eval::{Metrics, METRIC_NAMES};
 use georef::geometry::{Camera, PoseEstimate};
 use georef::refine::{Detection, RefineOptions};
@@ -73,6 +74,21 @@ enum What {
         /// Output PNG.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Metrics against frames since the last detection on a sequence bag replayed with
+    /// `--tracking` (`georef synth --sequence`): the last detection held, the refined
+    /// pose of the last detection frame held, and tracking; writes the bucket table as
+    /// Markdown too.
+    OverTime {
+        /// The replayed sequence bag.
+        #[arg(long)]
+        bag: PathBuf,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the bucket table (Markdown) here.
+        #[arg(long)]
+        markdown_out: Option<PathBuf>,
     },
     /// Loss curves of a training run (its `log.jsonl`).
     Losses {
@@ -152,6 +168,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 panels.push((frame, refined));
             }
             plot_detections(&panels, refiner.name(), &out)?;
+        }
+        What::OverTime { bag, out, markdown_out } => {
+            let seq = sequence_from_bag(&bag).with_context(|| format!("reading {}", bag.display()))?;
+            if seq.frames.is_empty() {
+                bail!("{} has no annotated frame after a detection", bag.display());
+            }
+            plot_over_time(&seq, &out)?;
+            if let Some(path) = markdown_out {
+                std::fs::write(&path, over_time_markdown(&seq)).with_context(|| format!("writing {}", path.display()))?;
+            }
         }
         What::Losses { log: path, out } => {
             let records = log::read(&path).with_context(|| format!("reading {}", path.display()))?;
@@ -380,6 +406,69 @@ fn markdown_tables(rows: &[(String, Metrics)]) -> String {
         head(&mut s, "method");
         for (l, m) in rows {
             line(&mut s, l, m.per_class.get(&c).copied().unwrap_or_default().values());
+        }
+    }
+    s
+}
+
+/// 5°2cm and 2cm (mean over the categories present) per frames-since-detection value,
+/// one line per scoring.
+fn plot_over_time(seq: &Sequence, out: &Path) -> anyhow::Result<()> {
+    let max = seq.max_since();
+    let root = BitMapBackend::new(out, (1000, 460)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((1, 2));
+    let metrics: [(&str, fn(&georef::eval::MetricSet) -> f64); 2] = [("5°2cm", |m| m.deg5_cm2), ("2cm", |m| m.cm2)];
+    for (panel, (name, get)) in panels.iter().zip(metrics) {
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("{name} vs frames since detection"), ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(45)
+            .build_cartesian_2d(-0.3f64..max as f64 + 0.3, 0f64..100f64)?;
+        chart.configure_mesh().x_desc("frames since the last detection (30 Hz)").y_desc("mAP (%)").draw()?;
+        for (i, v) in Variant::ALL.iter().enumerate() {
+            let col = palette(i);
+            let pts: Vec<(f64, f64)> = (0..=max)
+                .filter_map(|k| seq.metrics(*v, k, k).map(|(m, _)| (k as f64, get(&present_mean(&m)))))
+                .collect();
+            let label = match v {
+                Variant::Published => "tracking",
+                other => other.label(),
+            };
+            chart
+                .draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))?
+                .label(label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], col.stroke_width(2)));
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, col.filled())))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerLeft)
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Markdown: per scoring and bucket, the mean (over the categories present) metrics.
+fn over_time_markdown(seq: &Sequence) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "| scoring | frames since detection | frames | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 2cm | 5cm |");
+    let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for v in Variant::ALL {
+        for (label, first, last) in BUCKETS {
+            let Some((m, n)) = seq.metrics(v, first, last) else { continue };
+            let x = present_mean(&m);
+            let name = if v == Variant::Published { "tracking" } else { v.label() };
+            let _ = writeln!(
+                s,
+                "| {name} | {label} | {n} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |",
+                x.iou50, x.iou75, x.deg5_cm2, x.deg5_cm5, x.deg10_cm2, x.cm2, x.cm5
+            );
         }
     }
     s

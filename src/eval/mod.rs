@@ -32,6 +32,7 @@ pub mod detections;
 mod geometry;
 mod input;
 mod metrics;
+pub mod sequence;
 
 use rayon::prelude::*;
 
