@@ -239,3 +239,172 @@ fn replace_failure(frame: &mut Frame, id: &str, class: &str, code: StatusCode, r
     frame.failures.retain(|f| !(f.id == id && f.code == StatusCode::NoDetection));
     frame.failures.push(Failure { id: id.to_string(), class: class.to_string(), code, reason });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Camera, Category};
+    use crate::msgs::georef_msgs::{ObjectCloud, SOURCE_DETECTION};
+    use crate::msgs::pointcloud::encode_xyz;
+    use crate::msgs::std_msgs::Header;
+    use nalgebra::{Matrix3, Point3, Vector3};
+
+    fn header(ms: u64) -> Header {
+        Header { stamp: Time::from_nanos(1_000_000_000_000 + ms * 1_000_000), frame_id: "cam".into() }
+    }
+
+    fn estimate(x: f64) -> PoseEstimate {
+        PoseEstimate { rotation: Matrix3::identity(), translation: Vector3::new(x, 0.0, 0.7), size: Vector3::new(0.1, 0.1, 0.1) }
+    }
+
+    fn cloud(ms: u64, id: &str) -> ObjectCloud {
+        ObjectCloud { id: id.into(), cloud: encode_xyz(header(ms), &[Point3::new(0.0f32, 0.0, 0.7); 4]) }
+    }
+
+    /// A paired frame at `ms` with detections `dets` (id, x) and clouds without
+    /// detection `clouds`, as the pairer makes it.
+    fn frame(ms: u64, dets: &[(&str, f64)], clouds: &[&str]) -> Frame {
+        Frame {
+            header: header(ms),
+            camera: Some(Camera::REAL275),
+            detections: dets
+                .iter()
+                .map(|(id, x)| Detection {
+                    id: id.to_string(),
+                    class: "mug".into(),
+                    initial: estimate(*x),
+                    points: vec![Point3::new(0.0, 0.0, 0.7); 4],
+                })
+                .collect(),
+            scores: vec![0.9; dets.len()],
+            failures: clouds
+                .iter()
+                .map(|id| Failure { id: id.to_string(), class: String::new(), code: StatusCode::NoDetection, reason: "no detection".into() })
+                .collect(),
+            unmatched_clouds: Some(clouds.iter().map(|id| cloud(ms, id)).collect()),
+        }
+    }
+
+    /// The refiner's stand-in: moves every detection by +1 mm in x.
+    fn refine(frame: &Frame) -> Vec<Result<Refinement, RefineError>> {
+        frame
+            .detections
+            .iter()
+            .map(|d| {
+                let mut next = d.initial;
+                next.translation.x += 0.001;
+                Ok(Refinement {
+                    id: d.id.clone(),
+                    category: Category::Mug,
+                    trajectory: vec![d.initial, next],
+                    points_in: d.points.len(),
+                    points_dropped: 0,
+                })
+            })
+            .collect()
+    }
+
+    /// Runs one frame through seed → refine → update → outputs.
+    fn step(t: &mut Tracker, mut f: Frame, fit: f64) -> (Frame, FrameOutput) {
+        let plan = t.seed(&mut f);
+        let mut results = refine(&f);
+        t.update(&f, &plan, &mut results, |_| fit);
+        let mut out = crate::frame::frame_outputs(&f, &results, Duration::ZERO);
+        Tracker::annotate(&plan, &mut out);
+        (f, out)
+    }
+
+    fn status<'a>(out: &'a FrameOutput, id: &str) -> &'a crate::msgs::georef_msgs::RefinementStatus {
+        out.statuses.iter().find(|s| s.id == id).unwrap_or_else(|| panic!("no status for {id}: {:?}", out.statuses))
+    }
+
+    #[test]
+    fn a_track_is_refined_from_its_last_pose_lost_with_its_cloud_and_reseeded() {
+        let mut t = Tracker::new(TrackerConfig { max_age: Duration::from_millis(100), min_fit: 0.5 });
+        let (_, out) = step(&mut t, frame(0, &[("a", 0.10), ("b", -0.1)], &[]), 0.9);
+        assert_eq!(status(&out, "a").init_source, SOURCE_DETECTION);
+        assert_eq!(t.len(), 2);
+        // Frame 1: no detections; both clouds are refined from the tracks.
+        let (f, out) = step(&mut t, frame(33, &[], &["a", "b"]), 0.9);
+        assert_eq!(f.detections.len(), 2);
+        assert!((f.detections[0].initial.translation.x - 0.101).abs() < 1e-12, "seeded from the refined pose");
+        assert!(f.failures.is_empty(), "{:?}", f.failures);
+        let a = status(&out, "a");
+        assert_eq!((a.code, a.init_source, a.frames_since_detection), (0, SOURCE_TRACK, 1));
+        assert_eq!(out.refined.detections.len(), 2);
+        assert_eq!(out.refined.detections[0].results[0].hypothesis.score, 0.9);
+        // Frame 2: b's cloud is gone: b is lost, a goes on.
+        let (_, out) = step(&mut t, frame(66, &[], &["a"]), 0.9);
+        assert_eq!(status(&out, "a").frames_since_detection, 2);
+        let b = status(&out, "b");
+        assert_eq!((b.code, b.init_source, b.frames_since_detection), (StatusCode::TrackLost as u8, SOURCE_TRACK, 2));
+        assert!(b.reason.contains("no longer in the frame"), "{}", b.reason);
+        assert_eq!(t.len(), 1);
+        // Frame 3: b's cloud is back but it has no track: an ordinary orphan cloud.
+        let (_, out) = step(&mut t, frame(99, &[], &["a", "b"]), 0.9);
+        assert_eq!(status(&out, "b").code, StatusCode::NoDetection as u8);
+        // Frame 4: a detection re-seeds b (and restarts a).
+        let (f, out) = step(&mut t, frame(132, &[("b", -0.2), ("a", 0.3)], &[]), 0.9);
+        assert_eq!(f.detections.len(), 2);
+        for id in ["a", "b"] {
+            let s = status(&out, id);
+            assert_eq!((s.code, s.init_source, s.frames_since_detection), (0, SOURCE_DETECTION, 0));
+        }
+        let (f, _) = step(&mut t, frame(165, &[], &["a", "b"]), 0.9);
+        let b = f.detections.iter().find(|d| d.id == "b").unwrap();
+        assert!((b.initial.translation.x + 0.199).abs() < 1e-12, "re-seeded from the new detection's refinement");
+    }
+
+    #[test]
+    fn tracks_age_out_and_end_on_a_poor_fit() {
+        let mut t = Tracker::new(TrackerConfig { max_age: Duration::from_millis(100), min_fit: 0.5 });
+        step(&mut t, frame(0, &[("a", 0.0), ("b", 0.1)], &[]), 0.9);
+        // An incomplete frame moves nothing.
+        let mut incomplete = frame(33, &[], &[]);
+        incomplete.unmatched_clouds = None;
+        let (_, out) = step(&mut t, incomplete, 0.9);
+        assert!(out.statuses.is_empty());
+        assert_eq!(t.len(), 2);
+        // 150 ms later: too old.
+        let (f, out) = step(&mut t, frame(150, &[], &["a", "b"]), 0.9);
+        assert!(f.detections.is_empty());
+        for id in ["a", "b"] {
+            let s = status(&out, id);
+            assert_eq!(s.code, StatusCode::TrackLost as u8);
+            assert!(s.reason.contains("aged out"), "{}", s.reason);
+        }
+        assert!(t.is_empty());
+        // A poor fit on a detection publishes it but starts no track...
+        let (_, out) = step(&mut t, frame(200, &[("a", 0.0)], &[]), 0.2);
+        assert_eq!(status(&out, "a").code, 0);
+        assert!(t.is_empty());
+        // ...and on a tracked refinement reports the track lost instead of publishing it.
+        step(&mut t, frame(233, &[("a", 0.0)], &[]), 0.9);
+        let (_, out) = step(&mut t, frame(266, &[], &["a"]), 0.2);
+        let a = status(&out, "a");
+        assert_eq!((a.code, a.init_source, a.frames_since_detection), (StatusCode::TrackLost as u8, SOURCE_TRACK, 1));
+        assert!(a.reason.contains("under the threshold"), "{}", a.reason);
+        assert!(out.refined.detections.is_empty());
+        assert!(t.is_empty());
+    }
+
+    #[test]
+    fn a_failed_detection_keeps_the_track_and_a_malformed_cloud_lets_it_age() {
+        let mut t = Tracker::new(TrackerConfig::default());
+        step(&mut t, frame(0, &[("a", 0.0)], &[]), 0.9);
+        let mut f = frame(33, &[], &[]);
+        f.failures.push(Failure { id: "a".into(), class: "mug".into(), code: StatusCode::BadPose, reason: "nan".into() });
+        let (_, out) = step(&mut t, f, 0.9);
+        assert_eq!(out.statuses.len(), 1);
+        assert_eq!(status(&out, "a").code, StatusCode::BadPose as u8);
+        assert_eq!(t.len(), 1);
+        let mut f = frame(66, &[], &["a"]);
+        f.unmatched_clouds.as_mut().unwrap()[0].cloud.data.truncate(3);
+        let (_, out) = step(&mut t, f, 0.9);
+        let a = status(&out, "a");
+        assert_eq!((a.code, a.init_source), (StatusCode::MalformedCloud as u8, SOURCE_TRACK));
+        assert_eq!(t.len(), 1);
+        let (f, _) = step(&mut t, frame(99, &[], &["a"]), 0.9);
+        assert_eq!(f.detections.len(), 1, "still tracked from the frame-0 pose");
+    }
+}
