@@ -27,6 +27,13 @@ pub struct Args {
     /// Refinement iterations.
     #[arg(long, default_value_t = 4)]
     iterations: usize,
+    /// Tracking mode: stable ids, detections on every N-th frame only (`--detect-every`),
+    /// the node tracks the rest.
+    #[arg(long)]
+    tracking: bool,
+    /// With --tracking: frames per detection.
+    #[arg(long, default_value_t = 10, requires = "tracking")]
+    detect_every: u64,
 }
 
 /// Runs the benchmark and prints the numbers.
@@ -39,13 +46,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         frames: args.frames,
         duration: Duration::from_secs_f64(args.duration),
         iterations: args.iterations,
+        track_detect_every: args.tracking.then_some(args.detect_every.max(1)),
     })?;
     println!(
-        "georef node, {} detections/frame, {} points each, {} iterations, model {}",
+        "georef node, {} detections/frame, {} points each, {} iterations, model {}{}",
         args.detections,
         args.points,
         args.iterations,
-        args.model.display()
+        args.model.display(),
+        if args.tracking { format!(", tracking (a detection every {} frames)", args.detect_every) } else { String::new() }
     );
     println!("latency (1 frame in flight, {} frames): p50 {:.1} ms, p99 {:.1} ms", args.frames, r.latency_p50_ms, r.latency_p99_ms);
     println!(

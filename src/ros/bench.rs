@@ -6,6 +6,9 @@
 //! - latency: one frame in flight at a time (p50/p99 over `frames`);
 //! - sustainable rate: two frames in flight (policy `all`) for `duration`, so the
 //!   node is never idle and never overloaded; the rate is frames refined per second.
+//!
+//! In tracking mode the objects keep their ids and boxes, detections come every N-th
+//! frame only, and the node (parameter `tracking`) refines the others from their tracks.
 
 use crate::geometry::Camera;
 use crate::msgs::builtin_interfaces::Time;
@@ -42,6 +45,9 @@ pub struct BenchOptions {
     pub duration: Duration,
     /// Refinement iterations.
     pub iterations: usize,
+    /// Tracking mode with detections on every N-th frame only: the objects stay put
+    /// with stable ids, clouds come every frame, and the node tracks between detections.
+    pub track_detect_every: Option<u64>,
 }
 
 /// The measurements.
@@ -111,14 +117,25 @@ impl Rig {
 }
 
 /// A frame of `n` detections (all six categories in turn), clouds on the box faces.
-fn frame(stamp: Time, n: usize, points: usize, rng: &mut rand_chacha::ChaCha8Rng) -> (ObjectCloudArray, Detection3DArray) {
+/// With `stable`, object `i` has id `obj/i` and the same box in every frame (tracking);
+/// without `detect` the detection array is empty.
+fn frame(
+    stamp: Time,
+    n: usize,
+    points: usize,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    stable: bool,
+    detect: bool,
+) -> (ObjectCloudArray, Detection3DArray) {
     const CLASSES: [&str; 6] = ["bottle", "bowl", "camera", "can", "laptop", "mug"];
     let h = Header { stamp, frame_id: "camera".into() };
     let mut clouds = Vec::with_capacity(n);
     let mut dets = Vec::with_capacity(n);
     for i in 0..n {
-        let c = [0.12 * i as f64 - 0.3, rng.random_range(-0.1..0.1), rng.random_range(0.5..0.9)];
-        let s = [rng.random_range(0.06..0.2), rng.random_range(0.06..0.2), rng.random_range(0.06..0.2)];
+        let mut own = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
+        let box_rng = if stable { &mut own } else { &mut *rng };
+        let c = [0.12 * i as f64 - 0.3, box_rng.random_range(-0.1..0.1), box_rng.random_range(0.5..0.9)];
+        let s = [box_rng.random_range(0.06..0.2), box_rng.random_range(0.06..0.2), box_rng.random_range(0.06..0.2)];
         let pts: Vec<nalgebra::Point3<f32>> = (0..points)
             .map(|_| {
                 let mut p = [0.0; 3];
@@ -130,8 +147,12 @@ fn frame(stamp: Time, n: usize, points: usize, rng: &mut rand_chacha::ChaCha8Rng
                 nalgebra::Point3::new((c[0] + p[0]) as f32, (c[1] + p[1]) as f32, (c[2] + p[2]) as f32)
             })
             .collect();
-        let id = format!("{}.{}/{i}", stamp.sec, stamp.nanosec);
+        let id = if stable { format!("obj/{i}") } else { format!("{}.{}/{i}", stamp.sec, stamp.nanosec) };
         let pose = Pose { position: Point { x: c[0], y: c[1], z: c[2] }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } };
+        clouds.push(ObjectCloud { id: id.clone(), cloud: encode_xyz(h.clone(), &pts) });
+        if !detect {
+            continue;
+        }
         dets.push(Detection3D {
             header: h.clone(),
             results: vec![ObjectHypothesisWithPose {
@@ -139,9 +160,8 @@ fn frame(stamp: Time, n: usize, points: usize, rng: &mut rand_chacha::ChaCha8Rng
                 pose: PoseWithCovariance { pose, ..PoseWithCovariance::default() },
             }],
             bbox: BoundingBox3D { center: pose, size: Vector3 { x: s[0], y: s[1], z: s[2] } },
-            id: id.clone(),
+            id,
         });
-        clouds.push(ObjectCloud { id, cloud: encode_xyz(h.clone(), &pts) });
     }
     (ObjectCloudArray { header: h.clone(), clouds }, Detection3DArray { header: h, detections: dets })
 }
@@ -173,6 +193,8 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         .args(["-p", "frame_policy:=all", "-p", "queue_depth:=2", "-p"])
         .arg(format!("iterations:={}", opts.iterations))
         .args(["-p", &format!("max_batch:={}", opts.detections.max(1))])
+        // Box clouds fit no category prior well: keep every track, the cost is measured.
+        .args(if opts.track_detect_every.is_some() { &["-p", "tracking:=true", "-p", "track_min_fit:=0.0"][..] } else { &[][..] })
         .env("RUST_LOG", "warn,rustdds=error,ros2_client=error")
         .stdout(Stdio::null())
         .spawn()
@@ -194,10 +216,13 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let mut next_stamp = 10u64 * 1_000_000_000;
     let mut sent: HashMap<u64, Instant> = HashMap::new();
+    let mut frames_sent = 0u64;
     let mut send = |rig: &Rig, sent: &mut HashMap<u64, Instant>, rng: &mut rand_chacha::ChaCha8Rng| -> anyhow::Result<()> {
         next_stamp += 1_000_000;
         let stamp = Time::from_nanos(next_stamp);
-        let (c, d) = frame(stamp, opts.detections, opts.points, rng);
+        let detect = opts.track_detect_every.is_none_or(|n| frames_sent % n.max(1) == 0);
+        frames_sent += 1;
+        let (c, d) = frame(stamp, opts.detections, opts.points, rng, opts.track_detect_every.is_some(), detect);
         sent.insert(next_stamp, Instant::now());
         rig.clouds.publish(c)?;
         rig.dets.publish(d)?;
