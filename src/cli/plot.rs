@@ -4,6 +4,7 @@
 use super::replay::{Method, RefinerArgs};
 use georef::replay::{replay, ReplayOptions};
 use anyhow::{bail, Context};
+use georef::eval::confidence::{confidence_from_bag, spearman, Confidence};
 use georef::eval::sequence::{present_mean, sequence_from_bag, Sequence, Variant, BUCKETS};
 use georef::eval::{Metrics, METRIC_NAMES};
 use georef::geometry::{Camera, PoseEstimate};
@@ -87,6 +88,20 @@ enum What {
         #[arg(long)]
         out: PathBuf,
         /// Also write the bucket table (Markdown) here.
+        #[arg(long)]
+        markdown_out: Option<PathBuf>,
+    },
+    /// The published fit as a confidence, on a replayed bag with ground truth: the
+    /// refined translation error against the fit inlier fraction per category, and
+    /// the metrics with predictions ranked by the fit instead of the detector score.
+    Confidence {
+        /// The replayed bag (e.g. `georef replay bags/bench.mcap --out ...`).
+        #[arg(long)]
+        bag: PathBuf,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the rank correlations and both metric tables (Markdown) here.
         #[arg(long)]
         markdown_out: Option<PathBuf>,
     },
@@ -177,6 +192,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             plot_over_time(&seq, &out)?;
             if let Some(path) = markdown_out {
                 std::fs::write(&path, over_time_markdown(&seq)).with_context(|| format!("writing {}", path.display()))?;
+            }
+        }
+        What::Confidence { bag, out, markdown_out } => {
+            let c = confidence_from_bag(&bag).with_context(|| format!("reading {}", bag.display()))?;
+            if c.scored.is_empty() {
+                bail!("{} has no refined detection with a ground truth of the same id", bag.display());
+            }
+            plot_confidence(&c, &out)?;
+            if let Some(path) = markdown_out {
+                std::fs::write(&path, confidence_markdown(&c)).with_context(|| format!("writing {}", path.display()))?;
             }
         }
         What::Losses { log: path, out } => {
@@ -472,4 +497,67 @@ fn over_time_markdown(seq: &Sequence) -> String {
         }
     }
     s
+}
+
+/// Translation error against the fit inlier fraction, one panel per category; green:
+/// within 5°2cm, orange: within 10°5cm, red: neither.
+fn plot_confidence(c: &Confidence, out: &Path) -> anyhow::Result<()> {
+    let root = BitMapBackend::new(out, (1200, 720)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((2, 3));
+    for (panel, cat) in panels.iter().zip(georef::geometry::Category::ALL) {
+        let pts: Vec<_> = c.scored.iter().filter(|s| s.category == cat).collect();
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("{cat} ({} refined)", pts.len()), ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(40)
+            .build_cartesian_2d(0f64..1f64, 0f64..8f64)?;
+        chart.configure_mesh().x_desc("fit inlier fraction (1 cm)").y_desc("translation error (cm)").draw()?;
+        chart.draw_series(pts.iter().map(|s| {
+            let col = if s.rotation_error_deg <= 5.0 && s.translation_error_cm <= 2.0 {
+                RGBColor(40, 170, 60)
+            } else if s.rotation_error_deg <= 10.0 && s.translation_error_cm <= 5.0 {
+                RGBColor(240, 150, 20)
+            } else {
+                RGBColor(214, 39, 40)
+            };
+            Circle::new((s.fit, s.translation_error_cm.min(7.9)), 3, col.filled())
+        }))?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Markdown: per category the rank correlation of the fit with the errors, then the
+/// metrics ranked by detector score and by fit.
+fn confidence_markdown(c: &Confidence) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(s, "| class | refined | median fit | Spearman(fit, translation error) | Spearman(fit, rotation error) | Spearman(score, translation error) |");
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|");
+    for cat in georef::geometry::Category::ALL {
+        let pts: Vec<_> = c.scored.iter().filter(|x| x.category == cat).collect();
+        let fit: Vec<f64> = pts.iter().map(|x| x.fit).collect();
+        let te: Vec<f64> = pts.iter().map(|x| x.translation_error_cm).collect();
+        let re: Vec<f64> = pts.iter().map(|x| x.rotation_error_deg).collect();
+        let score: Vec<f64> = pts.iter().map(|x| x.score).collect();
+        let mut sorted = fit.clone();
+        sorted.sort_by(f64::total_cmp);
+        let median = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
+        let _ = writeln!(
+            s,
+            "| {cat} | {} | {median:.2} | {:.2} | {:.2} | {:.2} |",
+            pts.len(),
+            spearman(&fit, &te),
+            spearman(&fit, &re),
+            spearman(&score, &te)
+        );
+    }
+    s.push('\n');
+    let rows = vec![
+        ("ranked by detector score".to_string(), georef::eval::evaluate(&c.by_score)),
+        ("ranked by fit".to_string(), georef::eval::evaluate(&c.by_fit)),
+    ];
+    s + &markdown_tables(&rows)
 }

@@ -28,6 +28,7 @@
 
 mod ap;
 pub mod bag;
+pub mod confidence;
 pub mod detections;
 mod geometry;
 mod input;
