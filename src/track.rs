@@ -195,7 +195,7 @@ impl Tracker {
     ) {
         for (i, (det, result)) in frame.detections.iter().zip(results.iter_mut()).enumerate() {
             let Ok(r) = result else { continue };
-            let Some(last) = r.trajectory.last() else { continue };
+            let Some(&last) = r.trajectory.last() else { continue };
             let tracked = plan.frames_since_detection(&det.id);
             let f = fit(r);
             if !(f >= self.config.min_fit) {
@@ -213,7 +213,7 @@ impl Tracker {
                 det.id.clone(),
                 Track {
                     class: det.class.clone(),
-                    estimate: *last,
+                    estimate: last,
                     stamp: frame.header.stamp,
                     score: frame.scores.get(i).copied().unwrap_or(0.0),
                     frames_since_detection: tracked.unwrap_or(0),
