@@ -70,7 +70,8 @@ pub fn confidence_from_bag(path: &Path) -> Result<Confidence, BagEvalError> {
             }
             TOPIC_GROUND_TRUTH => {
                 let a: Detection3DArray = message.decode()?;
-                stamps.entry(a.header.stamp).or_default().gt = Some(a);
+                let stamp = a.header.stamp;
+                stamps.entry(stamp).or_default().gt = Some(a);
             }
             _ => {}
         }

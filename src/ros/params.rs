@@ -129,7 +129,7 @@ impl ParamTable {
             spec("seed", "Seed of the ball sampling of observed points.",
                 Kind::Integer { min: 0, max: i64::MAX }, false, Integer(0)),
             spec("tracking", "Refine a cloud without detection from its id's last refined pose (ids must be stable across frames); off ends every track.",
-                Kind::Bool, false, Bool(false)),
+                Kind::Bool, false, Boolean(false)),
             spec("track_max_age_ms", "A track whose last refined pose is older than this (header stamps) is lost.",
                 Kind::Integer { min: 1, max: 60_000 }, false, Integer(500)),
             spec("track_min_fit", "A refinement whose fit inlier fraction is under this ends its id's track (TRACK_LOST); 0 keeps every track.",
