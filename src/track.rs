@@ -184,20 +184,14 @@ impl Tracker {
     }
 
     /// After refining `frame` (as [`Tracker::seed`] left it): updates the tracks from
-    /// the results, and turns a tracked refinement whose fit is under the threshold
-    /// into a [`StatusCode::TrackLost`] error. `fit` gives a refinement's inlier fraction.
-    pub fn update(
-        &mut self,
-        frame: &Frame,
-        plan: &TrackPlan,
-        results: &mut [Result<Refinement, RefineError>],
-        fit: impl Fn(&Refinement) -> f64,
-    ) {
+    /// the results, and turns a tracked refinement whose final fit is under the
+    /// threshold into a [`StatusCode::TrackLost`] error.
+    pub fn update(&mut self, frame: &Frame, plan: &TrackPlan, results: &mut [Result<Refinement, RefineError>]) {
         for (i, (det, result)) in frame.detections.iter().zip(results.iter_mut()).enumerate() {
             let Ok(r) = result else { continue };
             let Some(&last) = r.trajectory.last() else { continue };
             let tracked = plan.frames_since_detection(&det.id);
-            let f = fit(r);
+            let f = r.fit.last().map_or(0.0, |f| f64::from(f.inlier_fraction));
             if !(f >= self.config.min_fit) {
                 self.tracks.remove(&det.id);
                 if tracked.is_some() {
@@ -247,6 +241,7 @@ mod tests {
     use crate::msgs::georef_msgs::{ObjectCloud, SOURCE_DETECTION};
     use crate::msgs::pointcloud::encode_xyz;
     use crate::msgs::std_msgs::Header;
+    use crate::refine::Fit;
     use nalgebra::{Matrix3, Point3, Vector3};
 
     fn header(ms: u64) -> Header {
@@ -285,8 +280,8 @@ mod tests {
         }
     }
 
-    /// The refiner's stand-in: moves every detection by +1 mm in x.
-    fn refine(frame: &Frame) -> Vec<Result<Refinement, RefineError>> {
+    /// The refiner's stand-in: moves every detection by +1 mm in x, with this fit.
+    fn refine(frame: &Frame, fit: f32) -> Vec<Result<Refinement, RefineError>> {
         frame
             .detections
             .iter()
@@ -297,6 +292,7 @@ mod tests {
                     id: d.id.clone(),
                     category: Category::Mug,
                     trajectory: vec![d.initial, next],
+                    fit: vec![Fit { inlier_fraction: fit, mean_distance_m: 0.004 }; 2],
                     points_in: d.points.len(),
                     points_dropped: 0,
                 })
@@ -305,10 +301,10 @@ mod tests {
     }
 
     /// Runs one frame through seed → refine → update → outputs.
-    fn step(t: &mut Tracker, mut f: Frame, fit: f64) -> (Frame, FrameOutput) {
+    fn step(t: &mut Tracker, mut f: Frame, fit: f32) -> (Frame, FrameOutput) {
         let plan = t.seed(&mut f);
-        let mut results = refine(&f);
-        t.update(&f, &plan, &mut results, |_| fit);
+        let mut results = refine(&f, fit);
+        t.update(&f, &plan, &mut results);
         let mut out = crate::frame::frame_outputs(&f, &results, Duration::ZERO);
         Tracker::annotate(&plan, &mut out);
         (f, out)
@@ -333,6 +329,7 @@ mod tests {
         assert_eq!((a.code, a.init_source, a.frames_since_detection), (0, SOURCE_TRACK, 1));
         assert_eq!(out.refined.detections.len(), 2);
         assert_eq!(out.refined.detections[0].results[0].hypothesis.score, 0.9);
+        assert!((a.fit_inlier_fraction - 0.9).abs() < 1e-6 && (a.fit_mean_distance_m - 0.004).abs() < 1e-9);
         // Frame 2: b's cloud is gone: b is lost, a goes on.
         let (_, out) = step(&mut t, frame(66, &[], &["a"]), 0.9);
         assert_eq!(status(&out, "a").frames_since_detection, 2);

@@ -57,7 +57,8 @@ uint8 init_source
 uint32 frames_since_detection
 
 # Geometric consistency of the refined pose (not a probability): the fraction
-# of the observed points within 1 cm of the scaled category prior's surface,
-# and their mean distance to it in metres. Both 0 when code is not OK.
+# of the observed points within 1 cm of the category prior scaled and placed by
+# the pose, and the mean distance of the observed points to it in metres (each
+# capped at 3 cm). Both 0 when code is not OK.
 float64 fit_inlier_fraction
 float64 fit_mean_distance_m

@@ -50,10 +50,11 @@ pub struct RefinementStatus {
     pub init_source: u8,
     /// Frames of this id since its last detection (0 on a detection).
     pub frames_since_detection: u32,
-    /// Fraction of the observed points within 1 cm of the scaled prior's surface at
-    /// the refined pose (0 when not refined).
+    /// Fraction of the observed points within 1 cm of the prior placed by the refined
+    /// pose ([`crate::refine::Fit`]; 0 when not refined).
     pub fit_inlier_fraction: f64,
-    /// Their mean distance to that surface, metres (0 when not refined).
+    /// The observed points' mean distance to it, each capped at 3 cm, metres (0 when
+    /// not refined).
     pub fit_mean_distance_m: f64,
 }
 
