@@ -527,6 +527,7 @@ mod tests {
                 .iter()
                 .map(|c| crate::frame::Failure { id: "x".into(), class: String::new(), code: *c, reason: "r".into() })
                 .collect(),
+            unmatched_clouds: None,
         }
     }
 

@@ -339,7 +339,7 @@ mod tests {
         assert!(t.set("input_qos", ParameterValue::String("sensor_data".into())).unwrap_err().contains("read-only"));
         assert!(t.set("nope", ParameterValue::Integer(1)).unwrap_err().contains("not declared"));
         assert!(!s.tracking);
-        assert!(t.set("tracking", ParameterValue::Integer(1)).unwrap_err().contains("Boolean"));
+        assert!(t.set("tracking", ParameterValue::Integer(1)).unwrap_err().contains("not Integer"));
         assert!(t.set("track_min_fit", ParameterValue::Double(1.5)).is_err());
         t.set("tracking", ParameterValue::Boolean(true)).unwrap();
         t.set("track_max_age_ms", ParameterValue::Integer(250)).unwrap();
