@@ -5,7 +5,7 @@ use super::{detection_message, Frame};
 use crate::geometry::PoseEstimate;
 use crate::msgs::builtin_interfaces::Duration;
 use crate::msgs::geometry_msgs::{Point, Pose, Vector3};
-use crate::msgs::georef_msgs::RefinementStatus;
+use crate::msgs::georef_msgs::{RefinementStatus, SOURCE_DETECTION};
 use crate::msgs::std_msgs::{ColorRGBA, Header};
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::msgs::visualization_msgs::{Marker, MarkerArray};
@@ -65,6 +65,10 @@ pub fn frame_outputs(
         rotation_change_deg: vec![],
         translation_change_m: vec![],
         elapsed,
+        init_source: SOURCE_DETECTION,
+        frames_since_detection: 0,
+        fit_inlier_fraction: 0.0,
+        fit_mean_distance_m: 0.0,
     };
     for (i, det) in frame.detections.iter().enumerate() {
         let score = frame.scores.get(i).copied().unwrap_or(0.0);
@@ -85,6 +89,10 @@ pub fn frame_outputs(
                     .map(|w| pose_change(&w[0], &w[1]))
                     .unzip();
                 let mut s = status(&det.id, &det.class, StatusCode::Ok, "");
+                if let Some(fit) = r.fit.last() {
+                    s.fit_inlier_fraction = f64::from(fit.inlier_fraction);
+                    s.fit_mean_distance_m = f64::from(fit.mean_distance_m);
+                }
                 s.iterations = rot.len() as u32;
                 s.rotation_change_deg = rot;
                 s.translation_change_m = trans;

@@ -3,7 +3,7 @@
 use super::parse_detection;
 use crate::geometry::Camera;
 use crate::msgs::builtin_interfaces::Time;
-use crate::msgs::georef_msgs::ObjectCloudArray;
+use crate::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray};
 use crate::msgs::pointcloud::decode_xyz;
 use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::std_msgs::Header;
@@ -39,6 +39,9 @@ pub struct Frame {
     pub scores: Vec<f64>,
     /// Everything of the frame that cannot be refined.
     pub failures: Vec<Failure>,
+    /// A paired frame's clouds without detection, undecoded (tracking refines them from
+    /// their id's track, [`crate::track`]); `None` for the remains of an incomplete frame.
+    pub unmatched_clouds: Option<Vec<ObjectCloud>>,
 }
 
 impl Frame {
@@ -223,6 +226,7 @@ impl Pairer {
                 detections: vec![],
                 scores: vec![],
                 failures: vec![],
+                unmatched_clouds: None,
             },
         }
     }
@@ -248,6 +252,7 @@ impl Pairer {
             detections: vec![],
             scores: vec![],
             failures,
+            unmatched_clouds: None,
         }
     }
 
@@ -262,6 +267,7 @@ impl Pairer {
             detections: vec![],
             scores: vec![],
             failures: vec![],
+            unmatched_clouds: None,
         };
         let mut by_id: HashMap<&str, usize> = HashMap::new();
         for (i, c) in clouds.clouds.iter().enumerate() {
@@ -344,6 +350,13 @@ impl Pairer {
                 });
             }
         }
+        frame.unmatched_clouds = Some(
+            clouds
+                .clouds
+                .into_iter()
+                .filter(|c| !det_ids.contains(c.id.as_str()))
+                .collect(),
+        );
         frame
     }
 }
@@ -365,6 +378,7 @@ fn orphan_clouds(c: ObjectCloudArray, code: StatusCode, reason: &str) -> Frame {
         detections: vec![],
         scores: vec![],
         failures,
+        unmatched_clouds: None,
     }
 }
 
@@ -436,6 +450,9 @@ mod tests {
             "{}",
             f.failures[0].reason
         );
+        // The cloud without detection stays for tracking, undecoded.
+        let unmatched: Vec<&str> = f.unmatched_clouds.as_ref().unwrap().iter().map(|c| c.id.as_str()).collect();
+        assert_eq!(unmatched, ["orphan"]);
     }
 
     #[test]
