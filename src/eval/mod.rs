@@ -28,10 +28,12 @@
 
 mod ap;
 pub mod bag;
+pub mod confidence;
 pub mod detections;
 mod geometry;
 mod input;
 mod metrics;
+pub mod sequence;
 
 use rayon::prelude::*;
 

@@ -259,7 +259,7 @@ pub fn soak(opts: &SoakOptions) -> anyhow::Result<SoakReport> {
     let mut flight = Flight { sent: BTreeMap::new(), latencies_ms: Vec::new() };
     let mut send = |flight: &mut Flight, rng: &mut rand_chacha::ChaCha8Rng| -> anyhow::Result<()> {
         next_stamp += 1_000_000;
-        let (c, d) = frame(Time::from_nanos(next_stamp), opts.detections, opts.points, rng);
+        let (c, d) = frame(Time::from_nanos(next_stamp), opts.detections, opts.points, rng, false, true);
         flight.sent.insert(next_stamp, Instant::now());
         rig.clouds.publish(c)?;
         rig.dets.publish(d)?;
