@@ -6,9 +6,11 @@
 //! network ([`model`], candle) → poses → publish / write bag / metrics ([`eval`]).
 //! The model knows nothing of ROS; the ROS layer knows nothing of tensors.
 
+pub mod atomic;
 pub mod bag;
 pub mod eval;
 pub mod frame;
+pub mod fuzzing;
 pub mod geometry;
 pub mod icp;
 pub mod memory;

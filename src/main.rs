@@ -1,6 +1,7 @@
 //! `georef`: the command-line entry point. One subcommand per job; each lives in `cli/`.
 
 use clap::{Parser, Subcommand};
+use std::process::ExitCode;
 
 mod cli;
 
@@ -41,7 +42,7 @@ enum Command {
     Plot(cli::plot::Args),
 }
 
-fn main() -> anyhow::Result<()> {
+fn main() -> ExitCode {
     georef::memory::keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -50,7 +51,7 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    match Cli::parse().command {
+    let result = match Cli::parse().command {
         Command::CheckParity(a) => cli::check_parity::run(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Replay(a) => cli::replay::run(a),
@@ -63,5 +64,17 @@ fn main() -> anyhow::Result<()> {
         Command::BenchNode(a) => cli::bench_node::run(a),
         Command::ConvertReal275(a) => cli::convert_real275::run(a),
         Command::Plot(a) => cli::plot::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:?}");
+            // 1: nothing useful was done; 3: done, from a damaged input (docs/bag-layout.md).
+            if e.downcast_ref::<cli::InputDamaged>().is_some() {
+                ExitCode::from(cli::EXIT_DAMAGED)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
     }
 }

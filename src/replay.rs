@@ -7,7 +7,7 @@
 //! at the log time of the input message that completed the frame. Input messages on
 //! those three topics (a bag that was replayed before) are replaced, not copied.
 
-use crate::bag::{BagError, BagMessage, BagReader, BagWriter};
+use crate::bag::{BagError, BagInput, BagMessage, BagWriter, Damage};
 use crate::eval::{evaluate, FrameEval, GroundTruth, Metrics, Prediction};
 use crate::frame::{
     frame_outputs, parse_detection, parse_ground_truth, Frame, Pairer, TOPIC_CAMERA_INFO,
@@ -22,11 +22,7 @@ use crate::msgs::vision_msgs::Detection3DArray;
 use crate::refine::{PoseRefiner, RefineOptions};
 use crate::status::StatusCode;
 use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
-use std::io::{BufReader, Read};
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
 use std::time::Instant;
 
 /// How to replay.
@@ -62,8 +58,9 @@ pub struct ReplaySummary {
     pub undecodable: u64,
     /// The first few decode problems (topic, reason).
     pub problems: Vec<String>,
-    /// Why the input ended early (truncated or corrupt bag), if it did.
-    pub input_error: Option<String>,
+    /// Damage found in the input (damaged chunks, a file cut short): everything else
+    /// was replayed, and the output is complete for what could be read.
+    pub damage: Vec<Damage>,
     /// The metrics, initial poses then after each iteration, when ground truth was present.
     pub metrics: Option<Vec<(String, Metrics)>>,
     /// Ground-truth entries that could not be used (unknown class, bad pose).
@@ -116,8 +113,14 @@ impl ReplaySummary {
                 self.ground_truth_skipped
             );
         }
-        if let Some(e) = &self.input_error {
-            let _ = writeln!(s, "WARNING: the input bag is damaged; everything before the damage was processed: {e}");
+        if !self.damage.is_empty() {
+            let _ = writeln!(
+                s,
+                "WARNING: the input bag is damaged; everything else was processed:"
+            );
+            for d in &self.damage {
+                let _ = writeln!(s, "  {d}");
+            }
         }
         if let Some(rows) = &self.metrics {
             let refs: Vec<(&str, &Metrics)> = rows.iter().map(|(l, m)| (l.as_str(), m)).collect();
@@ -151,20 +154,6 @@ struct EvalFrame {
     trajectories: HashMap<String, Vec<PoseEstimate>>,
 }
 
-/// Reads bytes through and counts them, for the progress bar.
-struct Counting<R> {
-    inner: R,
-    count: Arc<AtomicU64>,
-}
-
-impl<R: Read> Read for Counting<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.count.fetch_add(n as u64, Ordering::Relaxed);
-        Ok(n)
-    }
-}
-
 struct Run<'a> {
     refiner: &'a dyn PoseRefiner,
     options: ReplayOptions,
@@ -174,10 +163,6 @@ struct Run<'a> {
 }
 
 const MAX_PROBLEMS: usize = 10;
-
-/// Messages held to restore log-time order in bags merged from several recordings
-/// (camera_info is "the latest", so order matters for it).
-const REORDER_WINDOW: usize = 16;
 
 impl Run<'_> {
     fn problem(&mut self, msg: &BagMessage, e: BagError) {
@@ -330,8 +315,11 @@ impl Run<'_> {
     }
 }
 
-/// Replays `input` through `refiner` into `output`. `progress` is called now and then
-/// with (bytes read, input size).
+/// Replays `input` (an MCAP file or a rosbag2 directory) through `refiner` into
+/// `output` (a rosbag2 directory unless it ends in `.mcap`). The output is written under
+/// a temporary name and put in place only when complete; an output that is the input
+/// (however spelled) is refused before anything is written. `progress` is called now
+/// and then with (bytes read, input size).
 pub fn replay(
     input: &Path,
     output: &Path,
@@ -339,39 +327,30 @@ pub fn replay(
     options: &ReplayOptions,
     progress: &mut dyn FnMut(u64, u64),
 ) -> Result<ReplaySummary, ReplayError> {
-    let file = File::open(input).map_err(|source| BagError::Io {
-        path: input.display().to_string(),
-        source,
-    })?;
-    let size = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let count = Arc::new(AtomicU64::new(0));
-    let reader = BagReader::new(Counting {
-        inner: BufReader::with_capacity(1 << 20, file),
-        count: count.clone(),
-    })
-    .in_log_time_order(REORDER_WINDOW);
+    let bag = BagInput::open(input)?;
+    let mut inputs: Vec<&Path> = bag.files().iter().map(|f| f.as_path()).collect();
+    inputs.push(input);
+    crate::atomic::refuse_overwriting(&inputs, output).map_err(BagError::from)?;
+    let size = bag.size();
+    let mut messages = bag.messages();
     let mut run = Run {
         refiner,
         options: *options,
-        out: BagWriter::create(output)?,
+        out: BagWriter::create_for(output)?,
         summary: ReplaySummary::default(),
         eval: BTreeMap::new(),
     };
     let mut pairer = Pairer::new(options.max_pending);
     let mut last_time = 0;
-    for item in reader {
+    while let Some(item) = messages.next() {
         match item {
             Ok(msg) => {
                 run.summary.messages += 1;
                 last_time = last_time.max(msg.log_time());
                 run.message(&mut pairer, msg)?;
-                progress(count.load(Ordering::Relaxed), size);
+                progress(messages.bytes_read(), size);
             }
-            Err(e) => {
-                run.summary.input_error =
-                    Some(format!("after {} messages: {e}", run.summary.messages));
-                break;
-            }
+            Err(d) => run.summary.damage.push(d),
         }
     }
     let rest = pairer.finish();

@@ -189,7 +189,7 @@ fn refined_and_initial_poses_from_a_bag() {
     let ids: Vec<&str> = read.frames.iter().map(|f| f.id.as_str()).collect();
     assert_eq!(ids, ["1.000000000", "2.000000000", "3.000000000"]);
     assert_eq!(read.unpaired_predictions, 1);
-    assert!(read.damage.is_none());
+    assert!(read.damage.is_empty());
     assert!(!read.frames[0].gt[0].handle_visible);
     assert!(read.frames[2].pred.is_empty());
 
@@ -296,14 +296,16 @@ fn a_truncated_bag_is_scored_up_to_the_damage() {
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
 
     let read = frames_from_bag(&cut, "/georef/refined", "/georef/ground_truth").unwrap();
-    assert!(read.damage.is_some());
+    assert!(!read.damage.is_empty());
     assert!(
         !read.frames.is_empty() && read.frames.len() < 300,
         "{} frames",
         read.frames.len()
     );
     let out = georef(&["eval", cut.to_str().unwrap(), "--format", "json"]);
-    let v = metrics(&out);
+    // Exit 3: scored, from a damaged bag.
+    assert_eq!(out.status.code(), Some(3), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("damaged"));
     // The last frame read may have lost its prediction to the cut: at most one miss.
     let ap = v["per_class"]["camera"]["iou75"].as_f64().unwrap();

@@ -216,7 +216,7 @@ fn replay_refines_every_detection_and_output_decodes_in_python() {
         detections as u64
     );
     assert_eq!(summary.frames_refined, FRAMES);
-    assert!(summary.input_error.is_none());
+    assert!(summary.damage.is_empty());
     let rows = summary
         .metrics
         .as_ref()
@@ -403,7 +403,7 @@ fn malformed_inputs_become_statuses_not_crashes() {
     std::fs::write(&cut, &bytes[..bytes.len() * 3 / 4]).unwrap();
     let cut_out = dir.path().join("cut_out.mcap");
     let c = run_icp(&cut, &cut_out);
-    assert!(c.input_error.is_some(), "{}", c.report());
+    assert!(!c.damage.is_empty(), "{}", c.report());
     assert!(
         c.count(StatusCode::Ok) > 0 && c.count(StatusCode::Ok) < s.count(StatusCode::Ok),
         "{}",
@@ -414,7 +414,8 @@ fn malformed_inputs_become_statuses_not_crashes() {
     // The output of a damaged input is itself a complete bag.
     assert!(BagReader::open(&cut_out).unwrap().all(|m| m.is_ok()));
 
-    // The CLI prints the counts per status and the warning, and succeeds.
+    // The CLI prints the counts per status and the warning, and exits 3 (damaged input,
+    // output written from the rest).
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_georef"))
         .args([
             "replay",
@@ -430,8 +431,9 @@ fn malformed_inputs_become_statuses_not_crashes() {
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     eprintln!("{stdout}");
-    assert!(
-        out.status.success(),
+    assert_eq!(
+        out.status.code(),
+        Some(3),
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );

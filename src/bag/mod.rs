@@ -14,13 +14,15 @@
 //! bounded memory and turns a truncated or corrupt file into
 //! the messages before the damage plus one error.
 
+mod input;
 mod qos;
 mod reader;
 mod writer;
 
+pub use input::{relative_file_paths, BagInput, Damage, Messages, METADATA_FILE};
 pub use qos::{Durability, History, Qos, Reliability};
-pub use reader::{BagMessage, BagReader, LogTimeOrdered, DEFAULT_RECORD_LIMIT};
-pub use writer::{BagWriter, DEFAULT_CHUNK_SIZE};
+pub use reader::{BagMessage, BagReader, ChunkDamage, LogTimeOrdered, DEFAULT_RECORD_LIMIT};
+pub use writer::{is_file_path, BagWriter, DEFAULT_CHUNK_SIZE};
 
 /// The MCAP profile of ROS 2 bags.
 pub const PROFILE: &str = "ros2";
@@ -45,6 +47,17 @@ pub enum BagError {
     /// The MCAP layer failed (truncated file, bad record, CRC mismatch, …).
     #[error("MCAP: {0}")]
     Mcap(#[from] mcap::McapError),
+    /// One chunk is damaged; reading goes on after it.
+    #[error("{0}")]
+    DamagedChunk(ChunkDamage),
+    /// The path is not a bag (empty, no MCAP magic, a directory without metadata.yaml).
+    #[error("{path}: {reason}")]
+    NotABag {
+        /// The path.
+        path: String,
+        /// Why not.
+        reason: String,
+    },
     /// A message did not decode as the type its topic should carry.
     #[error("message on {topic} at log time {log_time}: {source}")]
     Decode {
@@ -77,6 +90,9 @@ pub enum BagError {
         /// The encoder's complaint.
         source: crate::msgs::CdrError,
     },
+    /// The output cannot be put in place (it names an input, or exists).
+    #[error(transparent)]
+    Output(#[from] crate::atomic::OutputError),
     /// One topic used with two types.
     #[error("topic {topic} already carries {existing}, cannot also write {new}")]
     TopicTypeClash {

@@ -2,8 +2,12 @@
 
 use super::{BagError, MESSAGE_ENCODING};
 use crate::msgs::{from_cdr, RosMessage};
+use mcap::read::ChannelAccumulator;
+use mcap::records::{op, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use std::borrow::Cow;
 use std::cmp::Reverse;
-use std::collections::BinaryHeap;
+use std::collections::{BinaryHeap, VecDeque};
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
@@ -35,6 +39,11 @@ impl BagMessage {
     /// Log time, ns since the epoch.
     pub fn log_time(&self) -> u64 {
         self.0.log_time
+    }
+
+    /// The publisher's sequence number as recorded.
+    pub fn sequence(&self) -> u32 {
+        self.0.sequence
     }
 
     /// Publish time, ns since the epoch.
@@ -79,13 +88,58 @@ impl BagMessage {
     }
 }
 
+/// A chunk whose content does not match what it declares (CRC, sizes, compression,
+/// records, log-time range). Its messages are dropped; reading goes on with the next
+/// record, whose position the chunk's own record length gives.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChunkDamage {
+    /// The chunk's position among the file's chunks, from 0.
+    pub index: u64,
+    /// The log-time range the chunk header declares, ns.
+    pub log_time: (u64, u64),
+    /// Messages lost: the entries of the message index records after the chunk, or
+    /// `None` when the file has none.
+    pub messages_lost: Option<u64>,
+    /// What does not match.
+    pub reason: String,
+}
+
+impl std::fmt::Display for ChunkDamage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "chunk {} (log time {}..{} ns) is damaged, ",
+            self.index, self.log_time.0, self.log_time.1
+        )?;
+        match self.messages_lost {
+            Some(n) => write!(f, "{n} messages lost: ")?,
+            None => write!(f, "its messages are lost (no message index to count them): ")?,
+        }
+        write!(f, "{}", self.reason)
+    }
+}
+
 /// Streams a bag's messages in file order (rosbag2 and [`super::BagWriter`] write them
 /// in log-time order), holding at most one chunk in memory.
 ///
-/// A truncated or corrupt file yields every message before the damage and then one
-/// `Err`, after which the iterator ends; it never panics.
+/// Everything the file declares is checked against what is there: chunk CRCs, the
+/// data-section and summary CRCs, compressed and uncompressed sizes, inner record
+/// lengths, log-time ranges. A damaged chunk yields one `Err(BagError::DamagedChunk)`
+/// in its place and reading goes on after it; any other `Err` (truncation, a bad
+/// record outside chunks, a CRC over a whole section) is the last item. It never panics
+/// and never allocates more than the record limit for one record.
 pub struct BagReader<R: Read = BufReader<File>> {
-    inner: mcap::io::MessageReader<R>,
+    source: R,
+    linear: LinearReader,
+    channels: ChannelAccumulator<'static>,
+    limit: usize,
+    /// Messages of the chunk just read, and damage to report, in file order.
+    queue: VecDeque<Result<BagMessage, BagError>>,
+    /// A damaged chunk whose message indexes (which follow it) are still being counted.
+    damaged: Option<ChunkDamage>,
+    chunks: u64,
+    past_data_end: bool,
+    done: bool,
 }
 
 impl BagReader<BufReader<File>> {
@@ -108,11 +162,210 @@ impl<R: Read> BagReader<R> {
 
     /// Reads with a custom limit on record and decompressed chunk sizes.
     pub fn with_record_limit(source: R, limit: usize) -> Self {
-        let options = mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(limit);
+        let options = LinearReaderOptions::default()
+            .with_record_length_limit(limit)
+            .with_emit_chunks(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true);
         BagReader {
-            inner: mcap::io::MessageReader::new_with_options(source, options),
+            source,
+            linear: LinearReader::new_with_options(options),
+            channels: ChannelAccumulator::default(),
+            limit,
+            queue: VecDeque::new(),
+            damaged: None,
+            chunks: 0,
+            past_data_end: false,
+            done: false,
         }
     }
+
+    /// Learns the schemas and channels of a file's summary section (its records, as
+    /// they lie between the summary start and the footer) before reading, so that a
+    /// damaged chunk that held the only definitions in the data section costs its own
+    /// messages only. Records that do not parse are skipped: the summary is checked
+    /// again (CRC included) when the reader reaches it.
+    pub fn preload_channels(&mut self, summary: &[u8]) {
+        let mut rest = summary;
+        while rest.len() >= 9 {
+            let opcode = rest[0];
+            let len = u64::from_le_bytes(rest[1..9].try_into().expect("8 bytes"));
+            if len > (rest.len() - 9) as u64 {
+                return;
+            }
+            let (record, tail) = rest[9..].split_at(len as usize);
+            rest = tail;
+            if opcode == op::SCHEMA || opcode == op::CHANNEL {
+                let _ = self.plain(opcode, record);
+            }
+        }
+    }
+
+    /// Handles one record of the data section (or the summary, which repeats schemas
+    /// and channels and is not re-checked).
+    fn record(&mut self, opcode: u8, data: &[u8]) -> Result<(), BagError> {
+        if opcode == op::MESSAGE_INDEX {
+            if let Some(d) = &mut self.damaged {
+                if let Ok(Record::MessageIndex(index)) = mcap::parse_record(opcode, data) {
+                    *d.messages_lost.get_or_insert(0) += index.records.len() as u64;
+                }
+            }
+            return Ok(());
+        }
+        if let Some(d) = self.damaged.take() {
+            self.queue.push_back(Err(BagError::DamagedChunk(d)));
+        }
+        if self.past_data_end {
+            return Ok(());
+        }
+        match opcode {
+            op::CHUNK => {
+                let index = self.chunks;
+                self.chunks += 1;
+                let (range, result) = match mcap::parse_record(opcode, data) {
+                    Ok(Record::Chunk { header, data }) => (
+                        (header.message_start_time, header.message_end_time),
+                        self.chunk(&header, &data),
+                    ),
+                    Ok(_) => unreachable!("a chunk opcode parses as a chunk"),
+                    Err(e) => ((0, 0), Err(e.to_string())),
+                };
+                match result {
+                    Ok(messages) => self.queue.extend(messages.into_iter().map(Ok)),
+                    Err(reason) => {
+                        self.damaged = Some(ChunkDamage {
+                            index,
+                            log_time: range,
+                            messages_lost: None,
+                            reason,
+                        })
+                    }
+                }
+            }
+            op::DATA_END => self.past_data_end = true,
+            _ => {
+                if let Some(m) = self.plain(opcode, data)? {
+                    self.queue.push_back(Ok(m));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A schema, channel or message record; other records are skipped.
+    fn plain(&mut self, opcode: u8, data: &[u8]) -> Result<Option<BagMessage>, BagError> {
+        match mcap::parse_record(opcode, data)? {
+            Record::Schema { header, data } => {
+                self.channels
+                    .add_schema(header, Cow::Owned(data.into_owned()))?;
+            }
+            Record::Channel(channel) => self.channels.add_channel(channel)?,
+            Record::Message { header, data } => {
+                let channel = self.channels.get(header.channel_id).ok_or(
+                    mcap::McapError::UnknownChannel(header.sequence, header.channel_id),
+                )?;
+                return Ok(Some(BagMessage(mcap::Message {
+                    channel,
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: Cow::Owned(data.into_owned()),
+                })));
+            }
+            _ => {}
+        }
+        Ok(None)
+    }
+
+    /// Checks and unpacks one chunk; any mismatch refuses all of it, so a damaged chunk
+    /// never contributes a message, nor a schema or channel.
+    fn chunk(
+        &mut self,
+        header: &mcap::records::ChunkHeader,
+        compressed: &[u8],
+    ) -> Result<Vec<BagMessage>, String> {
+        let declared = header.uncompressed_size;
+        if declared > self.limit as u64 {
+            return Err(format!(
+                "declares {declared} uncompressed bytes, over the limit of {}",
+                self.limit
+            ));
+        }
+        let body = match header.compression.as_str() {
+            "" => compressed.to_vec(),
+            "zstd" => bounded_decompress(zstd::stream::read::Decoder::new(compressed), declared)?,
+            "lz4" => bounded_decompress(lz4::Decoder::new(compressed), declared)?,
+            other => return Err(format!("unknown compression {other:?}")),
+        };
+        if body.len() as u64 != declared {
+            return Err(format!(
+                "declares {declared} uncompressed bytes but holds {}{}",
+                body.len(),
+                if body.len() as u64 > declared { " or more" } else { "" }
+            ));
+        }
+        if header.uncompressed_crc != 0 {
+            let actual = crc32fast::hash(&body);
+            if actual != header.uncompressed_crc {
+                return Err(format!(
+                    "CRC mismatch: declared {:08x}, content {actual:08x}",
+                    header.uncompressed_crc
+                ));
+            }
+        }
+        // Structure first, so a chunk whose records do not fit adds nothing.
+        let mut records = Vec::new();
+        let mut rest = &body[..];
+        while !rest.is_empty() {
+            if rest.len() < 9 {
+                return Err(format!("{} stray bytes at the end of the records", rest.len()));
+            }
+            let opcode = rest[0];
+            let len = u64::from_le_bytes(rest[1..9].try_into().expect("8 bytes"));
+            if len > (rest.len() - 9) as u64 {
+                return Err(format!(
+                    "record (opcode {opcode:#04x}) of {len} bytes runs past the chunk's end"
+                ));
+            }
+            let (record, tail) = rest[9..].split_at(len as usize);
+            rest = tail;
+            if let Record::Message { header: m, .. } =
+                mcap::parse_record(opcode, record).map_err(|e| e.to_string())?
+            {
+                if m.log_time < header.message_start_time || m.log_time > header.message_end_time {
+                    return Err(format!(
+                        "a message's log time {} is outside the declared range",
+                        m.log_time
+                    ));
+                }
+            }
+            records.push((opcode, record));
+        }
+        let mut messages = Vec::new();
+        for (opcode, record) in records {
+            if let Some(m) = self.plain(opcode, record).map_err(|e| e.to_string())? {
+                messages.push(m);
+            }
+        }
+        Ok(messages)
+    }
+}
+
+/// Decompresses at most one byte more than declared, so a chunk that claims less than
+/// it holds is caught without unbounded output.
+fn bounded_decompress<D: Read>(
+    decoder: std::io::Result<D>,
+    declared: u64,
+) -> Result<Vec<u8>, String> {
+    let decoder = decoder.map_err(|e| format!("decompression: {e}"))?;
+    // The declared size is a claim: reserve only what the input could plausibly give
+    // at once and let real output grow the buffer.
+    let mut out = Vec::with_capacity(declared.min(1 << 20) as usize);
+    decoder
+        .take(declared + 1)
+        .read_to_end(&mut out)
+        .map_err(|e| format!("decompression: {e}"))?;
+    Ok(out)
 }
 
 impl<R: Read> BagReader<R> {
@@ -170,6 +423,8 @@ impl<R: Read> Iterator for LogTimeOrdered<R> {
                     self.heap.push(Reverse((m.log_time(), self.seq, Queued(m))));
                     self.seq += 1;
                 }
+                // Reading goes on after a damaged chunk: report it at once.
+                Some(Err(e @ BagError::DamagedChunk(_))) => return Some(Err(e)),
                 Some(Err(e)) => self.error = Some(e),
                 None => break,
             }
@@ -185,8 +440,48 @@ impl<R: Read> Iterator for BagReader<R> {
     type Item = Result<BagMessage, BagError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        self.inner
-            .next()
-            .map(|r| r.map(BagMessage).map_err(BagError::from))
+        loop {
+            if let Some(item) = self.queue.pop_front() {
+                return Some(item);
+            }
+            if self.done {
+                return self.damaged.take().map(|d| Err(BagError::DamagedChunk(d)));
+            }
+            let event = match self.linear.next_event() {
+                None => {
+                    self.done = true;
+                    continue;
+                }
+                Some(Err(e)) => Err(BagError::from(e)),
+                Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                    let read = loop {
+                        match self.source.read(self.linear.insert(need)) {
+                            Ok(n) => break Ok(n),
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                            Err(e) => break Err(e),
+                        }
+                    };
+                    match read {
+                        Ok(n) => {
+                            self.linear.notify_read(n);
+                            continue;
+                        }
+                        Err(e) => Err(BagError::from(mcap::McapError::from(e))),
+                    }
+                }
+                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                    let data = data.to_vec();
+                    self.record(opcode, &data)
+                }
+            };
+            if let Err(e) = event {
+                // Anything but a damaged chunk leaves no reliable place to go on from.
+                self.done = true;
+                if let Some(d) = self.damaged.take() {
+                    self.queue.push_back(Err(BagError::DamagedChunk(d)));
+                }
+                self.queue.push_back(Err(e));
+            }
+        }
     }
 }

@@ -7,6 +7,7 @@ use crate::msgs::{to_cdr, RosMessage};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
+use crate::atomic::{AtomicDir, AtomicFile, OutputError};
 use std::path::Path;
 
 /// The chunk size rosbag2's MCAP storage uses by default (768 KiB).
@@ -16,6 +17,17 @@ struct ChannelInfo {
     id: u16,
     type_name: String,
     sequence: u32,
+    /// The `offered_qos_profiles` YAML, for a rosbag2 directory's metadata.
+    qos_yaml: String,
+    count: u64,
+}
+
+/// Where [`BagWriter::finish`] puts the finished file.
+enum Target {
+    /// A single MCAP file written under a temporary name.
+    File(AtomicFile),
+    /// A rosbag2 directory: the MCAP file in a staging directory, plus metadata.yaml.
+    Dir { dir: AtomicDir, file_name: String },
 }
 
 /// Writes messages to an MCAP file in the rosbag2 layout (see the module docs).
@@ -25,18 +37,69 @@ struct ChannelInfo {
 pub struct BagWriter<W: Write + Seek = BufWriter<File>> {
     inner: mcap::Writer<W>,
     channels: HashMap<String, ChannelInfo>,
+    /// Topics in the order they were declared (metadata.yaml lists them so).
+    topic_order: Vec<String>,
     schemas: HashMap<String, u16>,
+    target: Option<Target>,
+    /// First and last log time written.
+    times: Option<(u64, u64)>,
 }
 
 impl BagWriter<BufWriter<File>> {
-    /// Creates (or truncates) a bag file.
+    /// Creates a bag file, written under a temporary name in the same directory and
+    /// renamed to `path` by [`BagWriter::finish`]: until then `path` keeps what it held,
+    /// and an interrupted run leaves no half bag under it.
     pub fn create(path: impl AsRef<Path>) -> Result<Self, BagError> {
         let path = path.as_ref();
-        let file = File::create(path).map_err(|source| BagError::Io {
-            path: path.display().to_string(),
+        let file = AtomicFile::create(path).map_err(output_error)?;
+        let handle = file.try_clone_file().map_err(output_error)?;
+        let mut w = BagWriter::new(BufWriter::new(handle))?;
+        w.target = Some(Target::File(file));
+        Ok(w)
+    }
+
+    /// Creates a rosbag2 directory (what `ros2 bag record -s mcap` writes): one MCAP
+    /// file `<name>_0.mcap` and a `metadata.yaml`, staged under a temporary name and
+    /// renamed to `path` by [`BagWriter::finish`]. `path` must not exist or be empty.
+    pub fn create_dir(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        let path = path.as_ref();
+        let dir = AtomicDir::create(path).map_err(output_error)?;
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "bag".into());
+        let file_name = format!("{name}_0.mcap");
+        let file_path = dir.staging().join(&file_name);
+        let file = File::create(&file_path).map_err(|source| BagError::Io {
+            path: file_path.display().to_string(),
             source,
         })?;
-        BagWriter::new(BufWriter::new(file))
+        let mut w = BagWriter::new(BufWriter::new(file))?;
+        w.target = Some(Target::Dir { dir, file_name });
+        Ok(w)
+    }
+
+    /// A rosbag2 directory when `path` has no `.mcap` suffix, else a single file.
+    pub fn create_for(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        let path = path.as_ref();
+        if is_file_path(path) {
+            Self::create(path)
+        } else {
+            Self::create_dir(path)
+        }
+    }
+}
+
+/// Whether an output path names a single MCAP file (`.mcap` suffix) rather than a
+/// rosbag2 directory.
+pub fn is_file_path(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+fn output_error(e: OutputError) -> BagError {
+    match e {
+        OutputError::Io { path, source } => BagError::Io { path, source },
+        other => BagError::Output(other),
     }
 }
 
@@ -58,7 +121,10 @@ impl<W: Write + Seek> BagWriter<W> {
         Ok(BagWriter {
             inner,
             channels: HashMap::new(),
+            topic_order: Vec::new(),
             schemas: HashMap::new(),
+            target: None,
+            times: None,
         })
     }
 
@@ -102,10 +168,8 @@ impl<W: Write + Seek> BagWriter<W> {
                 }
             };
             let mut metadata = BTreeMap::new();
-            metadata.insert(
-                QOS_METADATA_KEY.to_string(),
-                qos.copied().unwrap_or_default().to_rosbag2_yaml(),
-            );
+            let qos_yaml = qos.copied().unwrap_or_default().to_rosbag2_yaml();
+            metadata.insert(QOS_METADATA_KEY.to_string(), qos_yaml.clone());
             let id = self
                 .inner
                 .add_channel(schema_id, topic, MESSAGE_ENCODING, &metadata)?;
@@ -115,8 +179,11 @@ impl<W: Write + Seek> BagWriter<W> {
                     id,
                     type_name: type_name.to_string(),
                     sequence: 0,
+                    qos_yaml,
+                    count: 0,
                 },
             );
+            self.topic_order.push(topic.to_string());
         }
         Ok(self.channels.get_mut(topic).expect("inserted above"))
     }
@@ -141,7 +208,9 @@ impl<W: Write + Seek> BagWriter<W> {
             publish_time: log_time,
         };
         info.sequence = info.sequence.wrapping_add(1);
+        info.count += 1;
         self.inner.write_to_known_channel(&header, &data)?;
+        self.saw(log_time);
         Ok(())
     }
 
@@ -180,10 +249,19 @@ impl<W: Write + Seek> BagWriter<W> {
                     id,
                     type_name,
                     sequence: 0,
+                    qos_yaml: channel
+                        .metadata
+                        .get(QOS_METADATA_KEY)
+                        .cloned()
+                        .unwrap_or_else(|| Qos::default().to_rosbag2_yaml()),
+                    count: 0,
                 },
             );
+            self.topic_order.push(channel.topic.clone());
         }
-        let id = self.channels[&channel.topic].id;
+        let info = self.channels.get_mut(&channel.topic).expect("inserted above");
+        info.count += 1;
+        let id = info.id;
         let header = mcap::records::MessageHeader {
             channel_id: id,
             sequence: raw.sequence,
@@ -191,12 +269,87 @@ impl<W: Write + Seek> BagWriter<W> {
             publish_time: raw.publish_time,
         };
         self.inner.write_to_known_channel(&header, &raw.data)?;
+        self.saw(raw.log_time);
         Ok(())
     }
 
-    /// Writes the summary and closes the MCAP file; returns the sink.
+    fn saw(&mut self, t: u64) {
+        let (a, b) = self.times.get_or_insert((t, t));
+        *a = (*a).min(t);
+        *b = (*b).max(t);
+    }
+
+    /// Writes the summary and closes the MCAP file; a file or directory made by
+    /// [`BagWriter::create`] or [`BagWriter::create_dir`] is synced and renamed into
+    /// place now. Returns the sink.
     pub fn finish(mut self) -> Result<W, BagError> {
         self.inner.finish()?;
-        Ok(self.inner.into_inner())
+        let target = self.target.take();
+        let metadata = match &target {
+            Some(Target::Dir { file_name, .. }) => Some(self.metadata_yaml(file_name)),
+            _ => None,
+        };
+        let mut sink = self.inner.into_inner();
+        sink.flush().map_err(|e| BagError::Mcap(e.into()))?;
+        match (target, metadata) {
+            (Some(Target::File(file)), _) => file.commit().map_err(output_error)?,
+            (Some(Target::Dir { dir, .. }), Some(text)) => {
+                let index = dir.staging().join(super::METADATA_FILE);
+                std::fs::write(&index, text).map_err(|source| BagError::Io {
+                    path: index.display().to_string(),
+                    source,
+                })?;
+                dir.commit().map_err(output_error)?;
+            }
+            _ => {}
+        }
+        Ok(sink)
+    }
+
+    /// The rosbag2 `metadata.yaml` (version 9, as Jazzy writes) of this bag, whose one
+    /// file is `file_name`.
+    fn metadata_yaml(&self, file_name: &str) -> String {
+        use std::fmt::Write as _;
+        let (start, end) = self.times.unwrap_or((0, 0));
+        let duration = end - start;
+        let total: u64 = self.channels.values().map(|c| c.count).sum();
+        let mut s = String::from("rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: mcap\n");
+        let _ = write!(
+            s,
+            "  duration:\n    nanoseconds: {duration}\n  starting_time:\n    nanoseconds_since_epoch: {start}\n  message_count: {total}\n  topics_with_message_count:\n"
+        );
+        for topic in &self.topic_order {
+            let c = &self.channels[topic];
+            let qos: String = c
+                .qos_yaml
+                .lines()
+                .map(|l| format!("          {l}\n"))
+                .collect();
+            let _ = write!(
+                s,
+                "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        offered_qos_profiles:\n{qos}        type_description_hash: \"\"\n      message_count: {}\n",
+                yaml_str(topic),
+                yaml_str(&c.type_name),
+                c.count
+            );
+        }
+        let _ = write!(
+            s,
+            "  compression_format: \"\"\n  compression_mode: \"\"\n  relative_file_paths:\n    - {f}\n  files:\n    - path: {f}\n      starting_time:\n        nanoseconds_since_epoch: {start}\n      duration:\n        nanoseconds: {duration}\n      message_count: {total}\n  custom_data: ~\n  ros_distro: jazzy\n",
+            f = yaml_str(file_name)
+        );
+        s
+    }
+}
+
+/// A YAML scalar: plain when safe, else double-quoted.
+fn yaml_str(v: &str) -> String {
+    let plain = !v.is_empty()
+        && v.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/_-.".contains(c));
+    if plain {
+        v.to_string()
+    } else {
+        format!("{:?}", v)
     }
 }

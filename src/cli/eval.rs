@@ -20,7 +20,7 @@ pub enum Format {
 #[derive(clap::Args)]
 #[command(group(ArgGroup::new("source").required(true).args(["bag", "json"])))]
 pub struct Args {
-    /// An MCAP bag (rosbag2 layout) holding predictions and ground truth.
+    /// An MCAP file or rosbag2 directory holding predictions and ground truth.
     pub bag: Option<PathBuf>,
     /// A JSON results file: {"frames":[{"id", "gt":[...], "pred":[...]}]}.
     #[arg(long)]
@@ -38,6 +38,7 @@ pub struct Args {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut damaged = None;
     let frames = match (&args.json, &args.bag) {
         (Some(path), _) => {
             let text = std::fs::read_to_string(path)
@@ -47,12 +48,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, Some(bag)) => {
             let read = eval::bag::frames_from_bag(bag, &args.predictions, &args.ground_truth)
                 .with_context(|| format!("scoring {} in {}", args.predictions, bag.display()))?;
-            if let Some(damage) = &read.damage {
-                tracing::warn!(
-                    "{} is damaged, scoring the {} frames before it: {damage}",
+            for d in &read.damage {
+                tracing::warn!("{} is damaged, scoring the rest: {d}", bag.display());
+            }
+            if !read.damage.is_empty() {
+                damaged = Some(format!(
+                    "{} is damaged ({} places); {} frames scored from the rest",
                     bag.display(),
+                    read.damage.len(),
                     read.frames.len()
-                );
+                ));
             }
             if read.unpaired_predictions > 0 {
                 tracing::warn!(
@@ -65,7 +70,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, None) => anyhow::bail!("give a bag or --json FILE"),
     };
     let metrics = eval::evaluate(&frames);
-    print(&metrics, args.format)
+    print(&metrics, args.format)?;
+    match damaged {
+        Some(d) => Err(super::InputDamaged(d).into()),
+        None => Ok(()),
+    }
 }
 
 fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {

@@ -9,7 +9,7 @@ use std::time::Duration;
 /// Arguments of `georef play`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The MCAP bag (rosbag2 layout, CDR messages).
+    /// The bag: an MCAP file or a rosbag2 directory (CDR messages).
     bag: PathBuf,
     /// Playback speed factor.
     #[arg(long, default_value_t = 1.0)]
@@ -55,6 +55,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     for (topic, n) in &summary.skipped {
         eprintln!("{topic}: {n} skipped (not plain little-endian CDR)");
+    }
+    if !summary.damage.is_empty() {
+        return Err(super::InputDamaged(format!(
+            "the bag is damaged ({} places, logged above); the rest was played",
+            summary.damage.len()
+        ))
+        .into());
     }
     Ok(())
 }

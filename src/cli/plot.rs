@@ -92,10 +92,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let rows = |r: &RefinerArgs, iterations: usize| -> anyhow::Result<Vec<(String, Metrics)>> {
                 let refiner = r.build()?;
                 // Only the metrics are wanted; the output bag is scratch.
-                let tmp = std::env::temp_dir().join(format!("georef-plot-{}-{}.mcap", std::process::id(), refiner.name()));
+                let scratch = tempfile::tempdir().context("creating a scratch directory")?;
+                let tmp = scratch.path().join("replayed.mcap");
                 let options = ReplayOptions { refine: RefineOptions { iterations, seed: 0 }, ..ReplayOptions::default() };
                 let summary = replay(&bag, &tmp, refiner.as_ref(), &options, &mut |_, _| {});
-                let _ = std::fs::remove_file(&tmp);
                 let summary = summary.with_context(|| format!("replaying {} with {}", bag.display(), refiner.name()))?;
                 summary.metrics.with_context(|| format!("{} has no ground truth", bag.display()))
             };
@@ -107,7 +107,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 rows(&icp_args, 1)?.pop().map(|(_, m)| m)
             };
             let metrics: Vec<Metrics> = stages.iter().map(|(_, m)| m.clone()).collect();
-            plot_metrics(&metrics, icp.as_ref(), &out)?;
+            georef::atomic::write_with(&out, |p| plot_metrics(&metrics, icp.as_ref(), p))?;
             let mut labelled: Vec<(String, Metrics)> = vec![("initial".into(), metrics[0].clone())];
             if let Some(icp) = &icp {
                 labelled.push(("ICP".into(), icp.clone()));
@@ -118,11 +118,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if let Some(path) = json_out {
                 let obj: serde_json::Map<String, serde_json::Value> =
                     labelled.iter().map(|(l, m)| Ok((l.clone(), serde_json::to_value(m)?))).collect::<anyhow::Result<_>>()?;
-                std::fs::write(&path, serde_json::to_string_pretty(&obj)? + "\n")
+                georef::atomic::write(&path, serde_json::to_string_pretty(&obj)? + "\n")
                     .with_context(|| format!("writing {}", path.display()))?;
             }
             if let Some(path) = markdown_out {
-                std::fs::write(&path, markdown_tables(&labelled)).with_context(|| format!("writing {}", path.display()))?;
+                georef::atomic::write(&path, markdown_tables(&labelled)).with_context(|| format!("writing {}", path.display()))?;
             }
         }
         What::Detections { split, seed, frames, iterations, models, refiner, out } => {
@@ -151,11 +151,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     .collect();
                 panels.push((frame, refined));
             }
-            plot_detections(&panels, refiner.name(), &out)?;
+            georef::atomic::write_with(&out, |p| plot_detections(&panels, refiner.name(), p))?;
         }
         What::Losses { log: path, out } => {
             let records = log::read(&path).with_context(|| format!("reading {}", path.display()))?;
-            plot_losses(&records, &out)?;
+            georef::atomic::write_with(&out, |p| plot_losses(&records, p))?;
         }
     }
     Ok(())

@@ -9,7 +9,8 @@ use std::time::Duration;
 /// Arguments of `georef record`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The bag to write (MCAP).
+    /// The bag to write: a rosbag2 directory (metadata.yaml + MCAP, as `ros2 bag record`
+    /// writes), or a single MCAP file when the name ends in `.mcap`.
     #[arg(long, short = 'o')]
     out: PathBuf,
     /// Topics to record: NAME (type found by discovery) or NAME:pkg/msg/Type.

@@ -92,9 +92,11 @@ impl RefinerArgs {
 /// Arguments of `georef replay`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Input bag (the replay layout, see docs/bag-layout.md).
+    /// Input bag: an MCAP file or a rosbag2 directory (the replay layout, see
+    /// docs/bag-layout.md).
     pub input: PathBuf,
-    /// Output bag: the input's messages plus refined, status and markers.
+    /// Output bag: the input's messages plus refined, status and markers; a rosbag2
+    /// directory unless it ends in `.mcap`. Never one of the inputs.
     #[arg(long)]
     pub out: PathBuf,
     /// Refinement iterations.
@@ -113,9 +115,13 @@ pub struct Args {
 
 /// Runs the replay and prints its summary (and metrics when the bag has ground truth).
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.input == args.out {
-        bail!("--out must differ from the input bag");
-    }
+    // Checked before the model loads, so a wrong --out fails at once (replay() checks
+    // again right before writing).
+    let input = georef::bag::BagInput::open(&args.input)
+        .with_context(|| format!("opening {}", args.input.display()))?;
+    let mut inputs: Vec<&Path> = input.files().iter().map(|f| f.as_path()).collect();
+    inputs.push(&args.input);
+    georef::atomic::refuse_overwriting(&inputs, &args.out).context("--out")?;
     let refiner = args.refiner.build()?;
     let options = ReplayOptions {
         refine: RefineOptions {
@@ -156,5 +162,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.out.display()
     );
     print!("{}", summary.report());
+    if !summary.damage.is_empty() {
+        return Err(super::InputDamaged(format!(
+            "{} is damaged ({} places, listed above); {} was written from the rest",
+            args.input.display(),
+            summary.damage.len(),
+            args.out.display()
+        ))
+        .into());
+    }
     Ok(())
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use super::detections::{frame_from_arrays, DetectionError};
 use super::FrameEval;
-use crate::bag::{BagError, BagReader};
+use crate::bag::{BagError, BagInput, Damage};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::vision_msgs::Detection3DArray;
 
@@ -19,8 +19,9 @@ pub struct BagFrames {
     /// Prediction stamps without ground truth: not scored, as the release
     /// scores the annotated images only.
     pub unpaired_predictions: usize,
-    /// The read error that ended a damaged bag early; the messages before it are scored.
-    pub damage: Option<BagError>,
+    /// Damage met while reading (damaged chunks, a file cut short); the messages
+    /// around it are scored.
+    pub damage: Vec<Damage>,
 }
 
 /// Why a bag cannot be scored.
@@ -29,6 +30,9 @@ pub enum BagEvalError {
     /// The bag could not be opened, or a message on a scored topic did not decode.
     #[error(transparent)]
     Bag(#[from] BagError),
+    /// The bag is damaged and a scored topic has no message left.
+    #[error("the bag is damaged: {0}")]
+    Damaged(Damage),
     /// A scored topic has no message.
     #[error("no messages on {topic} (topics in the bag: {available})")]
     MissingTopic {
@@ -63,13 +67,13 @@ pub fn frames_from_bag(
     let mut gt: BTreeMap<Time, Detection3DArray> = BTreeMap::new();
     let mut pred: BTreeMap<Time, Detection3DArray> = BTreeMap::new();
     let mut topics = BTreeSet::new();
-    let mut damage = None;
-    for message in BagReader::open(path)? {
+    let mut damage = Vec::new();
+    for message in BagInput::open(path)?.messages() {
         let message = match message {
             Ok(m) => m,
             Err(e) => {
-                damage = Some(e);
-                break;
+                damage.push(e);
+                continue;
             }
         };
         if !topics.contains(message.topic()) {
@@ -92,8 +96,8 @@ pub fn frames_from_bag(
     for topic in [ground_truth, predictions] {
         if !topics.contains(topic) {
             // A bag cut short before the topic began is reported as the damage it is.
-            return Err(match damage {
-                Some(e) => BagEvalError::Bag(e),
+            return Err(match damage.into_iter().next() {
+                Some(e) => BagEvalError::Damaged(e),
                 None => BagEvalError::MissingTopic {
                     topic: topic.to_string(),
                     available: available(),

@@ -91,11 +91,15 @@ struct XyzLayout {
     float64: [bool; 3],
 }
 
+/// Checks the layout against the data. The cost is O(n log n) in the field count n (a
+/// hash set for names, one sort for overlaps) and independent of width and height, so a
+/// message cannot buy more work than its own size.
 fn validate(cloud: &PointCloud2) -> Result<XyzLayout, CloudError> {
     let point_step = cloud.point_step;
-    let mut extents: Vec<(&str, u64, u64)> = Vec::with_capacity(cloud.fields.len());
+    let mut names = std::collections::HashSet::with_capacity(cloud.fields.len());
+    let mut extents: Vec<(u64, u64, usize)> = Vec::with_capacity(cloud.fields.len());
     for (i, f) in cloud.fields.iter().enumerate() {
-        if cloud.fields[..i].iter().any(|g| g.name == f.name) {
+        if !names.insert(f.name.as_str()) {
             return Err(CloudError::DuplicateField(f.name.clone()));
         }
         let size =
@@ -113,13 +117,19 @@ fn validate(cloud: &PointCloud2) -> Result<XyzLayout, CloudError> {
                 point_step,
             });
         }
-        if let Some((other, _, _)) = extents.iter().find(|(_, s, e)| start < *e && *s < end) {
-            return Err(CloudError::OverlappingFields {
-                a: other.to_string(),
-                b: f.name.clone(),
-            });
+        // A field of count 0 occupies no bytes and cannot overlap anything.
+        if end > start {
+            extents.push((start, end, i));
         }
-        extents.push((&f.name, start, end));
+    }
+    // Sorted by start, any overlap shows between neighbours.
+    extents.sort_unstable();
+    if let Some(w) = extents.windows(2).find(|w| w[1].0 < w[0].1) {
+        let (a, b) = (w[0].2.min(w[1].2), w[0].2.max(w[1].2));
+        return Err(CloudError::OverlappingFields {
+            a: cloud.fields[a].name.clone(),
+            b: cloud.fields[b].name.clone(),
+        });
     }
     let mut layout = XyzLayout {
         offsets: [0; 3],
@@ -198,6 +208,10 @@ pub fn decode_xyz(cloud: &PointCloud2) -> Result<Vec<Point3<f32>>, CloudError> {
         cloud.point_step as usize,
         cloud.row_step as usize,
     );
+    // With no points the row loop would still walk up to 2^32 empty rows.
+    if width == 0 || cloud.height == 0 {
+        return Ok(Vec::new());
+    }
     let mut out = Vec::with_capacity(width * cloud.height as usize);
     for row in 0..cloud.height as usize {
         let row_bytes = &cloud.data[row * row_step..row * row_step + width * step];
@@ -434,6 +448,112 @@ mod tests {
         let mut c = good;
         c.row_step = 20;
         check(c, "row_step 20");
+    }
+
+    /// Runs `f` on another thread and fails if it takes longer than a generous bound:
+    /// the work is bounded by construction, the watchdog only turns a regression into a
+    /// failure instead of a hung test run.
+    fn within_watchdog<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let _ = tx.send(f());
+        });
+        rx.recv_timeout(std::time::Duration::from_secs(20))
+            .expect("decoding a hostile cloud did not finish within 20 s")
+    }
+
+    #[test]
+    fn many_unique_zero_count_fields_are_checked_in_near_linear_time() {
+        // Issue 14 item 1: x, y, z plus 200 000 extra fields (unique names, count 0), about
+        // 4 MB on the wire; the pairwise checks took minutes.
+        let mut c = encode_xyz(Header::default(), &pts());
+        c.fields.extend((0..200_000).map(|i| PointField {
+            name: format!("pad{i}"),
+            offset: 0,
+            datatype: PointField::UINT8,
+            count: 0,
+        }));
+        let got = within_watchdog(move || decode_xyz(&c));
+        assert_eq!(got.unwrap(), pts());
+    }
+
+    #[test]
+    fn many_overlapping_or_duplicate_fields_are_refused_quickly() {
+        let mut c = encode_xyz_with(
+            Header::default(),
+            &pts(),
+            &EncodeLayout {
+                point_step: 200_012,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        c.data = vec![0; (c.row_step * c.height) as usize];
+        let mut dup = c.clone();
+        c.fields.extend((0..200_000).map(|i| PointField {
+            name: format!("f{i}"),
+            offset: 12 + i,
+            datatype: PointField::UINT8,
+            count: 1,
+        }));
+        // The last one reaches into its neighbour.
+        c.fields.last_mut().unwrap().datatype = PointField::UINT16;
+        c.fields.last_mut().unwrap().offset = 12 + 199_998;
+        let e = within_watchdog(move || decode_xyz(&c)).unwrap_err();
+        assert!(
+            matches!(&e, CloudError::OverlappingFields { a, b } if a == "f199998" && b == "f199999"),
+            "{e}"
+        );
+        dup.fields.extend((0..200_000).map(|i| PointField {
+            name: format!("f{}", i % 199_999),
+            offset: 12 + i,
+            datatype: PointField::UINT8,
+            count: 1,
+        }));
+        let e = within_watchdog(move || decode_xyz(&dup)).unwrap_err();
+        assert_eq!(e, CloudError::DuplicateField("f0".into()));
+    }
+
+    #[test]
+    fn zero_width_with_huge_height_is_empty_at_once() {
+        // Issue 14 item 2: width 0, height 2^32-1, row_step 0 walked 2^32 empty rows.
+        let mut c = encode_xyz(Header::default(), &[]);
+        c.width = 0;
+        c.height = u32::MAX;
+        c.row_step = 0;
+        let clouds: Vec<PointCloud2> = (0..30).map(|_| c.clone()).collect();
+        let got = within_watchdog(move || {
+            clouds
+                .iter()
+                .map(|c| decode_xyz(c).map(|p| p.len()))
+                .collect::<Vec<_>>()
+        });
+        assert!(got.iter().all(|r| *r == Ok(0)), "{got:?}");
+        assert_eq!(point_count(&c), Ok(0));
+    }
+
+    #[test]
+    fn huge_claims_are_checked_against_the_data_without_overflow() {
+        let good = encode_xyz(Header::default(), &pts());
+        let mut c = good.clone();
+        c.height = u32::MAX;
+        assert!(matches!(decode_xyz(&c), Err(CloudError::DataTooShort { .. })));
+        let mut c = good.clone();
+        c.width = u32::MAX;
+        c.row_step = u32::MAX;
+        assert!(matches!(decode_xyz(&c), Err(CloudError::RowStepTooSmall { .. })));
+        let mut c = good;
+        c.width = 1;
+        c.height = u32::MAX;
+        c.point_step = 12;
+        c.row_step = u32::MAX;
+        assert_eq!(
+            decode_xyz(&c),
+            Err(CloudError::DataTooShort {
+                needed: u32::MAX as u64 * u32::MAX as u64,
+                actual: 72
+            })
+        );
     }
 
     #[test]

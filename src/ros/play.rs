@@ -3,7 +3,7 @@
 //! Messages go out byte for byte as recorded (no decoding), on `rt/<topic>` with the
 //! DDS type name of the channel's schema, so any CDR bag plays, not only ours.
 
-use crate::bag::BagReader;
+use crate::bag::BagInput;
 use crate::ros::context::DdsEnv;
 use crate::ros::qos::QosChoice;
 use crate::ros::raw::{RawAdapter, RawCdr};
@@ -40,6 +40,8 @@ pub struct PlaySummary {
     pub published: BTreeMap<String, u64>,
     /// Messages skipped (not plain CDR), per topic.
     pub skipped: BTreeMap<String, u64>,
+    /// Damage met in the bag (each place once, from the first pass); the rest played.
+    pub damage: Vec<String>,
 }
 
 /// The DDS type name of a ROS type: `pkg/msg/Type` → `pkg::msg::dds_::Type_`.
@@ -53,22 +55,22 @@ pub fn dds_type_name(ros_type: &str) -> Option<String> {
 }
 
 /// The topics of a bag and their ROS types (first pass, streaming).
-fn bag_topics(opts: &PlayOptions) -> anyhow::Result<BTreeMap<String, String>> {
+fn bag_topics(bag: &BagInput, opts: &PlayOptions, damage: &mut Vec<String>) -> BTreeMap<String, String> {
     let mut topics = BTreeMap::new();
-    for m in BagReader::open(&opts.bag)? {
+    for m in bag.messages() {
         match m {
             Ok(m) => {
                 if opts.topics.is_empty() || opts.topics.iter().any(|t| t == m.topic()) {
                     topics.entry(m.topic().to_string()).or_insert_with(|| m.schema_name().to_string());
                 }
             }
-            Err(e) => {
-                tracing::warn!("{}: stopping at damaged data: {e}", opts.bag.display());
-                break;
+            Err(d) => {
+                tracing::warn!("damaged, playing the rest: {d}");
+                damage.push(d.to_string());
             }
         }
     }
-    Ok(topics)
+    topics
 }
 
 /// Plays the bag; returns when it ends (or at SIGINT/SIGTERM). Messages stream from
@@ -76,8 +78,9 @@ fn bag_topics(opts: &PlayOptions) -> anyhow::Result<BTreeMap<String, String>> {
 pub fn play(opts: &PlayOptions) -> anyhow::Result<PlaySummary> {
     anyhow::ensure!(opts.rate.is_finite() && opts.rate > 0.0, "--rate must be positive, got {}", opts.rate);
     let stop = StopFlag::on_signals()?;
-    let topics = bag_topics(opts).with_context(|| format!("reading {}", opts.bag.display()))?;
+    let bag = BagInput::open(&opts.bag).with_context(|| format!("opening {}", opts.bag.display()))?;
     let mut summary = PlaySummary::default();
+    let topics = bag_topics(&bag, opts, &mut summary.damage);
     anyhow::ensure!(!topics.is_empty(), "{} has no messages to play", opts.bag.display());
 
     let env = DdsEnv::from_env()?;
@@ -116,17 +119,12 @@ pub fn play(opts: &PlayOptions) -> anyhow::Result<PlaySummary> {
         let start = Instant::now();
         let mut t0: Option<u64> = None;
         let mut last = 0u64;
-        for m in BagReader::open(&opts.bag)? {
+        for m in bag.messages() {
             if stop.is_set() {
                 return Ok(summary);
             }
-            let m = match m {
-                Ok(m) => m,
-                Err(e) => {
-                    tracing::warn!("{}: stopping at damaged data: {e}", opts.bag.display());
-                    break;
-                }
-            };
+            // Damage was reported by the first pass; the messages around it still play.
+            let Ok(m) = m else { continue };
             let Some((topic, writer)) = writers.get(m.topic()) else { continue };
             let first = *t0.get_or_insert(m.log_time());
             last = last.max(m.log_time());

@@ -150,7 +150,7 @@ async fn record_async(opts: &RecordOptions) -> anyhow::Result<RecordSummary> {
         let name = if name.starts_with('/') { name } else { format!("/{name}") };
         pending.insert(name, ty);
     }
-    let mut writer = BagWriter::create(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
+    let mut writer = BagWriter::create_for(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
     let env = DdsEnv::from_env()?;
     let context = env.context()?;
     let mut node = context.new_node(NodeName::new("/", "georef_recorder").map_err(|e| anyhow::anyhow!("{e:?}"))?, NodeOptions::new())?;

@@ -1,0 +1,110 @@
+//! Entry points that take arbitrary bytes, shared by the cargo-fuzz targets in `fuzz/`
+//! and by `tests/fuzz_corpus.rs`, which replays every kept corpus and crash file through
+//! them on the stable toolchain. Each runs the same code the commands and the node run on
+//! untrusted input and must return (an error is fine) without panicking, hanging or
+//! allocating more than the input justifies.
+
+use crate::bag::{relative_file_paths, BagReader};
+use crate::frame::{parse_detection, parse_ground_truth, Pairer};
+use crate::msgs::from_cdr;
+use crate::msgs::georef_msgs::ObjectCloudArray;
+use crate::msgs::pointcloud::{decode_xyz, point_count};
+use crate::msgs::sensor_msgs::{CameraInfo, PointCloud2};
+use crate::msgs::vision_msgs::Detection3DArray;
+
+/// The record limit used while fuzzing MCAP: the product's 512 MiB would let the fuzzer
+/// spend its memory on one honest-looking length claim rather than on finding bugs.
+pub const FUZZ_RECORD_LIMIT: usize = 16 << 20;
+
+/// The fuzz targets, by name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
+pub const TARGETS: [&str; 6] = ["mcap", "cdr", "pointcloud", "pickle", "ply", "params_yaml"];
+
+/// Runs target `name` on `data`; `false` for an unknown name.
+pub fn run(name: &str, data: &[u8]) -> bool {
+    match name {
+        "mcap" => mcap(data),
+        "cdr" => cdr(data),
+        "pointcloud" => pointcloud(data),
+        "pickle" => pickle(data),
+        "ply" => ply(data),
+        "params_yaml" => params_yaml(data),
+        _ => return false,
+    }
+    true
+}
+
+/// Reads `data` as an MCAP file to the end (through damage) and feeds every message of
+/// an input type through the pairer, as the replay does (clouds are decoded there).
+pub fn mcap(data: &[u8]) {
+    let mut pairer = Pairer::new(8);
+    for m in BagReader::with_record_limit(data, FUZZ_RECORD_LIMIT).in_log_time_order(16) {
+        let Ok(m) = m else { continue };
+        if m.is::<ObjectCloudArray>() {
+            if let Ok(a) = m.decode::<ObjectCloudArray>() {
+                let _ = pairer.push_clouds(a);
+            }
+        } else if m.is::<Detection3DArray>() {
+            if let Ok(a) = m.decode::<Detection3DArray>() {
+                let _ = parse_ground_truth(&a);
+                let _ = pairer.push_detections(a);
+            }
+        } else if m.is::<CameraInfo>() {
+            if let Ok(info) = m.decode::<CameraInfo>() {
+                pairer.push_camera_info(&info);
+            }
+        }
+    }
+    let _ = pairer.finish();
+}
+
+/// Decodes `data` (encapsulation header + CDR) as every input message type, and runs
+/// what the replay and the node run on each result: clouds, detections and ground
+/// truth parsed, a camera_info, clouds and detections of one stamp paired.
+pub fn cdr(data: &[u8]) {
+    let mut pairer = Pairer::new(8);
+    if let Ok(info) = from_cdr::<CameraInfo>(data) {
+        pairer.push_camera_info(&info);
+    }
+    if let Ok(a) = from_cdr::<ObjectCloudArray>(data) {
+        for c in &a.clouds {
+            let _ = decode_xyz(&c.cloud);
+        }
+        let _ = pairer.push_clouds(a);
+    }
+    if let Ok(a) = from_cdr::<Detection3DArray>(data) {
+        for d in &a.detections {
+            let _ = parse_detection(d);
+        }
+        let _ = parse_ground_truth(&a);
+        let _ = pairer.push_detections(a);
+    }
+    let _ = from_cdr::<PointCloud2>(data);
+    let _ = pairer.finish();
+}
+
+/// Decodes `data` as a PointCloud2 and its points.
+pub fn pointcloud(data: &[u8]) {
+    if let Ok(c) = from_cdr::<PointCloud2>(data) {
+        let n = point_count(&c);
+        let p = decode_xyz(&c);
+        assert_eq!(n.ok(), p.as_ref().ok().map(|p| p.len()), "point_count disagrees with decode_xyz");
+    }
+}
+
+/// Parses `data` as a pickle (the REAL275 / CATRE result files).
+pub fn pickle(data: &[u8]) {
+    let _ = crate::real275::pickle::from_slice(data);
+}
+
+/// Parses `data` as a PLY file (category priors, instance models).
+pub fn ply(data: &[u8]) {
+    let _ = crate::geometry::ply::parse_vertices(data);
+}
+
+/// Parses `data` as a ROS 2 parameter file and as a rosbag2 `metadata.yaml`.
+pub fn params_yaml(data: &[u8]) {
+    if let Ok(text) = std::str::from_utf8(data) {
+        let _ = crate::ros::yaml::parse(text);
+        let _ = relative_file_paths(text);
+    }
+}
