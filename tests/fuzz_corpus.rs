@@ -168,4 +168,8 @@ fn write_seeds() {
         "label",
         &std::fs::read(root.join("../shared/fixtures/real275_mini/REAL/real_test/scene_1/0000_label.pkl")).unwrap(),
     );
+    for name in ["label_p2_np1", "label_p3_np2", "label_p4_np2"] {
+        let pkl = root.join(format!("tests/data/real275/{name}.pkl"));
+        seed("pickle", name, &std::fs::read(pkl).unwrap());
+    }
 }
