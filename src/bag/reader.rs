@@ -138,6 +138,9 @@ pub struct BagReader<R: Read = BufReader<File>> {
     /// A damaged chunk whose message indexes (which follow it) are still being counted.
     damaged: Option<ChunkDamage>,
     chunks: u64,
+    /// Whether a damaged chunk was reported: the data-section CRC then fails too, and
+    /// says nothing new.
+    chunk_damage_seen: bool,
     past_data_end: bool,
     done: bool,
 }
@@ -175,6 +178,7 @@ impl<R: Read> BagReader<R> {
             queue: VecDeque::new(),
             damaged: None,
             chunks: 0,
+            chunk_damage_seen: false,
             past_data_end: false,
             done: false,
         }
@@ -227,12 +231,13 @@ impl<R: Read> BagReader<R> {
                         (header.message_start_time, header.message_end_time),
                         self.chunk(&header, &data),
                     ),
-                    Ok(_) => unreachable!("a chunk opcode parses as a chunk"),
+                    Ok(_) => ((0, 0), Err("not a chunk record".to_string())),
                     Err(e) => ((0, 0), Err(e.to_string())),
                 };
                 match result {
                     Ok(messages) => self.queue.extend(messages.into_iter().map(Ok)),
                     Err(reason) => {
+                        self.chunk_damage_seen = true;
                         self.damaged = Some(ChunkDamage {
                             index,
                             log_time: range,
@@ -449,6 +454,11 @@ impl<R: Read> Iterator for BagReader<R> {
             }
             let event = match self.linear.next_event() {
                 None => {
+                    self.done = true;
+                    continue;
+                }
+                // Every message is read by the data end; the damage is already reported.
+                Some(Err(mcap::McapError::BadDataCrc { .. })) if self.chunk_damage_seen => {
                     self.done = true;
                     continue;
                 }
