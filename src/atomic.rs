@@ -259,9 +259,9 @@ impl AtomicDir {
 }
 
 fn check_free_dir(path: &Path) -> Result<(), OutputError> {
-    match std::fs::read_dir(path) {
-        Ok(mut entries) if entries.next().is_none() => Ok(()),
-        Ok(_) => Err(OutputError::Exists(path.display().to_string())),
+    match std::fs::read_dir(path).map(|mut entries| entries.next().is_none()) {
+        Ok(true) => Ok(()),
+        Ok(false) => Err(OutputError::Exists(path.display().to_string())),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
         Err(_) => Err(OutputError::Exists(path.display().to_string())),
     }
