@@ -356,7 +356,8 @@ fn rosbag2_directories_replay_like_the_file_and_rosbags_reads_ours() {
         read_all(p)
             .0
             .iter()
-            .filter(|m| m.topic() == "/georef/refined" || m.topic() == "/georef/status")
+            // Statuses carry the measured latency; the refined poses must match exactly.
+            .filter(|m| m.topic() == "/georef/refined")
             .map(|m| m.data().to_vec())
             .collect()
     };
