@@ -1,5 +1,6 @@
 //! `georef convert-real275`: the REAL275 test split (NOCS layout + object-deformnet
-//! labels + CATRE initial poses) → one bag in the replay layout.
+//! labels + CATRE initial poses) → one bag in the replay layout; or the train split
+//! (labels and masks, ground truth only) → one bag for `georef train --bags`.
 
 use std::path::PathBuf;
 
@@ -12,16 +13,22 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// Arguments of this subcommand.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The NOCS `REAL` directory (holding `test_list.txt` and `real_test/scene_N/`).
+    /// The NOCS `REAL` directory (holding `test_list.txt`, `real_test/scene_N/`, and
+    /// for the train split `train_list.txt`, `real_train/scene_N/`).
     #[arg(long)]
     pub root: PathBuf,
-    /// CATRE's initial-pose JSON (e.g. `init_pose_spd_nocs_real.json`).
-    #[arg(long)]
-    pub init: PathBuf,
+    /// `test`: initial detections with their clouds plus ground truth, for replay;
+    /// `train`: ground truth only, one cloud per instance cut by its mask, for training.
+    #[arg(long, value_enum, default_value = "test")]
+    pub split: SplitArg,
+    /// CATRE's initial-pose JSON (e.g. `init_pose_spd_nocs_real.json`); test split only.
+    #[arg(long, required_if_eq("split", "test"))]
+    pub init: Option<PathBuf>,
     /// The bag to write.
     #[arg(long)]
     pub out: PathBuf,
-    /// The frame list (default: ROOT/test_list.txt).
+    /// The frame list (default: ROOT/test_list.txt, or ROOT/train_list.txt with
+    /// `--split train`; any list works in either mode).
     #[arg(long)]
     pub list: Option<PathBuf>,
     /// Only these scenes, as numbers or `scene_N` (default: all).
@@ -33,6 +40,15 @@ pub struct Args {
     /// Camera intrinsics `fx,fy,cx,cy` (default: the REAL275 camera).
     #[arg(long, value_parser = parse_intrinsics)]
     pub intrinsics: Option<Intrinsics>,
+}
+
+/// Which conversion `--split` asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SplitArg {
+    /// Initial detections + ground truth.
+    Test,
+    /// Ground truth only.
+    Train,
 }
 
 /// `fx,fy,cx,cy`.
@@ -63,9 +79,16 @@ fn parse_scene(s: &str) -> Result<u32, String> {
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let c = Camera::REAL275;
+    let init = match args.split {
+        SplitArg::Test => Some(args.init.context("--split test needs --init")?),
+        SplitArg::Train if args.init.is_some() => {
+            anyhow::bail!("--split train converts ground truth only; drop --init")
+        }
+        SplitArg::Train => None,
+    };
     let opts = Options {
         root: args.root,
-        init: args.init,
+        init,
         list: args.list,
         scenes: args.scenes,
         limit: args.limit,

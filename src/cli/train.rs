@@ -1,4 +1,5 @@
-//! `georef train`: trains GeoReF on synthetic views of the 18 REAL275 train instances.
+//! `georef train`: trains GeoReF on synthetic views of the 18 REAL275 train instances,
+//! on recorded bags with ground truth (`--bags`), or on a mix of both.
 
 use anyhow::{bail, Context};
 use candle_core::Device;
@@ -8,14 +9,16 @@ use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
 use georef::synth::{ModelLibrary, SceneConfig, SceneGenerator, Split};
 use georef::train::checkpoint::{self, RunState};
+use georef::train::bags::{file_identities, BagReport, BagSet};
 use georef::train::data::{held_out_objects, SceneSource};
+use georef::train::source::TrainingData;
 use georef::train::init::initialize;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
 use georef::train::run::{last_dir, run as run_training, RunOptions};
 use georef::train::trainer::{apply_lr_gains, HeldOut, Inference, OutputGains, StepSampling, TrainConfig};
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Arguments of this subcommand.
 #[derive(clap::Args)]
@@ -63,9 +66,25 @@ pub struct Args {
     #[arg(long, default_value_t = 1.0)]
     lr_gain_rot: f64,
     /// Start a new run from the weights of a checkpoint directory (`best/` or `last/`
-    /// of another run), with a fresh optimiser and schedule: fine-tuning.
+    /// of another run) or of a weights file with its `<stem>.json` config beside it
+    /// (`config/models/georef.safetensors`), with a fresh optimiser and schedule:
+    /// fine-tuning.
     #[arg(long, conflicts_with = "resume")]
     init_from: Option<PathBuf>,
+    /// Train on recorded bags (MCAP files, or rosbag2 directories of MCAP files): every
+    /// object cloud with a `/georef/ground_truth` entry of its id and stamp.
+    #[arg(long, num_args = 1..)]
+    bags: Vec<PathBuf>,
+    /// With `--bags`: the fraction of the samples drawn from rendered scenes instead.
+    #[arg(long, default_value_t = 0.0, requires = "bags")]
+    synthetic_share: f64,
+    /// Evaluate checkpoints (and choose `best/`) on this bag instead of rendered
+    /// held-out frames; it must not be one of the training bags.
+    #[arg(long)]
+    validate: Option<PathBuf>,
+    /// At most this many samples of the validation bag (a seeded choice over the bag).
+    #[arg(long, default_value_t = 256)]
+    validate_max: usize,
     /// Flat learning rate (AdamW).
     #[arg(long, default_value_t = 5e-4)]
     lr: f64,
@@ -125,6 +144,59 @@ pub struct Args {
 /// The held-out set's seed offset from the run seed: far from any training frame.
 const HELD_OUT_SEED: u64 = 0x4_e1d0;
 
+/// The run directory's record of what it trains and validates on.
+const DATA_RECORD: &str = "data.json";
+
+/// What `data.json` holds: the bags, what each contributes, the mix.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct DataRecord {
+    bags: Vec<BagReport>,
+    synthetic_share: f64,
+    validate: Option<BagReport>,
+}
+
+/// The weights and model config of `--init-from`: a checkpoint directory, or a
+/// `.safetensors` file with its `<stem>.json` (the layout `georef replay --model` reads).
+fn init_files(from: &Path) -> (PathBuf, PathBuf) {
+    if from.is_dir() {
+        (from.join(checkpoint::WEIGHTS), from.join(checkpoint::MODEL_CONFIG))
+    } else {
+        (from.to_path_buf(), from.with_extension("json"))
+    }
+}
+
+/// The focal lengths all `reports` agree on (to 0.5 %), if they list any.
+fn bag_focal(reports: &[&BagReport]) -> anyhow::Result<Option<[f64; 2]>> {
+    let all: Vec<[f64; 2]> = reports.iter().flat_map(|r| r.cameras.iter().copied()).collect();
+    let Some(&first) = all.first() else { return Ok(None) };
+    let close = |a: f64, b: f64| (a - b).abs() <= 5e-3 * b;
+    if let Some(other) = all.iter().find(|c| !close(c[0], first[0]) || !close(c[1], first[1])) {
+        bail!(
+            "the bags were recorded with different cameras (fx, fy = {first:?} and {other:?}); the translation update is in pixels, so train one camera per run"
+        );
+    }
+    Ok(Some(first))
+}
+
+/// Logs what each bag contributes.
+fn log_reports(role: &str, reports: &[BagReport]) {
+    for r in reports {
+        let skipped: Vec<String> = r.skipped.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        tracing::info!(
+            bag = %r.path.display(),
+            files = r.files.len(),
+            samples = r.samples,
+            per_category = ?r.per_category,
+            skipped = if skipped.is_empty() { "none".to_string() } else { skipped.join(", ") },
+            truth_without_cloud = r.truth_without_cloud,
+            "{role} bag"
+        );
+        if r.samples == 0 {
+            tracing::warn!(bag = %r.path.display(), "the {role} bag contributes no sample");
+        }
+    }
+}
+
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let device = Device::Cpu;
@@ -147,7 +219,43 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !lr_ok || !(0.0..=1.0).contains(&args.anneal_start) {
         bail!("--lr must be positive and --anneal-start in [0, 1]");
     }
+    if !(0.0..=1.0).contains(&args.synthetic_share) {
+        bail!("--synthetic-share must lie in [0, 1]");
+    }
+    let bags = if args.bags.is_empty() {
+        None
+    } else {
+        let set = BagSet::open(&args.bags).context("indexing the training bags")?;
+        log_reports("training", set.reports());
+        Some(set)
+    };
+    let validation = match &args.validate {
+        None => None,
+        Some(v) => {
+            let ids = file_identities(v).with_context(|| format!("reading {}", v.display()))?;
+            for b in &args.bags {
+                if file_identities(b)?.iter().any(|i| ids.contains(i)) {
+                    bail!("--validate {} is (or shares a file with) the training bag {}: validate on a bag the run does not train on", v.display(), b.display());
+                }
+            }
+            let set = BagSet::open_with_initial(std::slice::from_ref(v)).context("indexing the validation bag")?;
+            log_reports("validation", set.reports());
+            Some(set)
+        }
+    };
+    let mut reports: Vec<&BagReport> = bags.iter().flat_map(|b| b.reports()).collect();
+    reports.extend(validation.iter().flat_map(|b| b.reports()));
     let camera = Camera::REAL275;
+    let (fx, fy) = match bag_focal(&reports)? {
+        Some([fx, fy]) => {
+            let rendered = args.synthetic_share > 0.0 || bags.is_none() || validation.is_none();
+            if rendered && ((fx - camera.fx).abs() > 5e-3 * camera.fx || (fy - camera.fy).abs() > 5e-3 * camera.fy) {
+                tracing::warn!(fx, fy, "the bags' camera differs from the rendered scenes' (REAL275); the run uses the bags' focal lengths for both");
+            }
+            (fx, fy)
+        }
+        None => (camera.fx, camera.fy),
+    };
     let fresh = TrainConfig {
         seed: args.seed,
         batch: args.batch,
@@ -164,13 +272,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
         noise,
         augment: Augment::default(),
-        fx: camera.fx,
-        fy: camera.fy,
+        fx,
+        fy,
         clip_grad: (args.clip_grad > 0.0).then_some(args.clip_grad),
         output_gains: OutputGains { xy: args.lr_gain_xy, z: args.lr_gain_z, size: args.lr_gain_size, rot: args.lr_gain_rot },
     };
     let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
-    let library = ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?;
+    let needs_scenes = bags.is_none() || args.synthetic_share > 0.0 || validation.is_none();
+    let library = if needs_scenes {
+        Some(ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?)
+    } else {
+        None
+    };
     let priors_dir = args.priors.clone().unwrap_or_else(Priors::shipped_dir);
     let priors = Priors::load_dir(&priors_dir)?;
 
@@ -203,13 +316,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         match &args.init_from {
             Some(dir) => {
-                let saved_cfg = Config::load(&dir.join(checkpoint::MODEL_CONFIG))
+                let (weights, config) = init_files(dir);
+                let saved_cfg = Config::load(&config)
                     .with_context(|| format!("reading the model config of {}", dir.display()))?;
                 if saved_cfg != model_cfg {
                     bail!("{} holds another model config than --preset/--model-config", dir.display());
                 }
                 varmap
-                    .load(dir.join(checkpoint::WEIGHTS))
+                    .load(&weights)
                     .with_context(|| format!("loading the weights of {}", dir.display()))?;
                 tracing::info!(from = %dir.display(), "fine-tuning");
             }
@@ -219,16 +333,58 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let cfg = &state.train;
     apply_lr_gains(&mut opt, cfg)?;
+    let record = DataRecord {
+        bags: bags.iter().flat_map(|b| b.reports().to_vec()).collect(),
+        synthetic_share: if bags.is_some() { args.synthetic_share } else { 1.0 },
+        validate: validation.as_ref().and_then(|v| v.reports().first().cloned()),
+    };
+    let record_path = args.out.join(DATA_RECORD);
+    if args.resume && record_path.exists() {
+        let saved: DataRecord = checkpoint::read_json(&record_path)?;
+        let paths = |r: &DataRecord| (r.bags.iter().map(|b| b.path.clone()).collect::<Vec<_>>(), r.synthetic_share, r.validate.as_ref().map(|v| v.path.clone()));
+        if paths(&saved) != paths(&record) {
+            bail!("{} trained on other data ({}); resume with the same --bags, --synthetic-share and --validate", args.out.display(), record_path.display());
+        }
+    } else {
+        std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+        std::fs::write(&record_path, serde_json::to_string_pretty(&record)? + "\n").with_context(|| format!("writing {}", record_path.display()))?;
+    }
     let scene = |seed: u64| SceneConfig { split: Split::Train, seed, max_points: args.max_points, ..SceneConfig::default() };
-    let source = SceneSource::new(SceneGenerator::new(&library, scene(cfg.seed))?, args.pool_frames)?;
-    let held = HeldOut::new(held_out_objects(&scene(cfg.seed ^ HELD_OUT_SEED), &library, args.held_out_frames)?, cfg.seed);
+    let scenes = match &library {
+        Some(lib) if bags.is_none() || args.synthetic_share > 0.0 => Some(SceneSource::new(SceneGenerator::new(lib, scene(cfg.seed))?, args.pool_frames)?),
+        _ => None,
+    };
+    let source = match (bags, scenes) {
+        (Some(b), Some(s)) => TrainingData::mixed(b, s, args.synthetic_share)?,
+        (Some(b), None) => TrainingData::Bags(b),
+        (None, Some(s)) => TrainingData::Scenes(s),
+        (None, None) => bail!("nothing to train on"),
+    };
+    let held = match (&validation, &library) {
+        (Some(v), _) => {
+            let noise = cfg.noise.clone();
+            let pairs = v.held_out(args.validate_max, cfg.seed ^ HELD_OUT_SEED, |gt, rng| noise.sample(gt, rng))?;
+            tracing::info!(
+                samples = pairs.len(),
+                bag_initial_poses = v.initial_count().min(pairs.len()),
+                "validating on {}",
+                v.reports()[0].path.display()
+            );
+            HeldOut::new(pairs, cfg.seed)
+        }
+        (None, Some(lib)) => HeldOut::new(held_out_objects(&scene(cfg.seed ^ HELD_OUT_SEED), lib, args.held_out_frames)?, cfg.seed),
+        (None, None) => bail!("no held-out data"),
+    };
+    if source.bags().is_some() && validation.is_none() {
+        tracing::warn!("training on bags but choosing checkpoints on rendered frames; pass --validate BAG to choose them on recorded data");
+    }
     tracing::info!(
         preset = args.preset,
         parameters = model_cfg.num_parameters(),
         held_out = held.len(),
         iterations = cfg.iterations,
         batch = cfg.batch,
-        "training on the train split"
+        "training"
     );
     let opts = RunOptions {
         out: args.out.clone(),
@@ -242,6 +398,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let eval_net = || -> anyhow::Result<Inference> { Ok(Inference(GeoRef::from_varmap(&model_cfg, &varmap, &device)?)) };
     let end = run_training(&net, &eval_net, &varmap, &model_cfg, &mut opt, state, &source, &held, &priors, &opts, &device)?;
+    if let Some(b) = source.bags() {
+        for (r, n) in b.reports().iter().zip(b.drawn()) {
+            tracing::info!(bag = %r.path.display(), draws = n, samples = r.samples, "drawn from bag in this invocation");
+        }
+    }
     tracing::info!(
         iteration = end.iteration,
         best_iteration = end.best_iteration,

@@ -24,10 +24,14 @@ pub fn write_bag(
     dataset::frame_list(opts)?;
     let mut bag = BagWriter::create(out).map_err(ConvertError::Sink)?;
     let qos = Qos::default();
+    // Ground-truth-only bags (the train split) have no initial detections to write.
+    let with_detections = opts.init.is_some();
     (|| {
         bag.add_topic::<CameraInfo>(TOPIC_CAMERA_INFO, &qos)?;
         bag.add_topic::<ObjectCloudArray>(TOPIC_OBJECT_CLOUDS, &qos)?;
-        bag.add_topic::<Detection3DArray>(TOPIC_DETECTIONS, &qos)?;
+        if with_detections {
+            bag.add_topic::<Detection3DArray>(TOPIC_DETECTIONS, &qos)?;
+        }
         bag.add_topic::<Detection3DArray>(TOPIC_GROUND_TRUTH, &qos)
     })()
     .map_err(ConvertError::Sink)?;
@@ -38,7 +42,9 @@ pub fn write_bag(
             let t = log_time(m.camera_info.header.stamp);
             bag.write(TOPIC_CAMERA_INFO, t, &m.camera_info)?;
             bag.write(TOPIC_OBJECT_CLOUDS, t, &m.clouds)?;
-            bag.write(TOPIC_DETECTIONS, t, &m.detections)?;
+            if !frame.ground_truth_only {
+                bag.write(TOPIC_DETECTIONS, t, &m.detections)?;
+            }
             bag.write(TOPIC_GROUND_TRUTH, t, &m.ground_truth)
         },
         progress,

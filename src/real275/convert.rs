@@ -218,6 +218,10 @@ pub struct Frame {
     pub ground_truth: Vec<GroundTruth>,
     /// Meta-file instances that do not appear in the mask (skipped).
     pub meta_absent: usize,
+    /// Converted without initial detections ([`load_ground_truth_frame`]): each entry of
+    /// `detections` is a ground-truth instance's cloud and its `pose` that instance's
+    /// ground truth, so the bag gets no `/georef/detections`.
+    pub ground_truth_only: bool,
 }
 
 fn category_of(class_id: i64) -> Option<Category> {
@@ -265,6 +269,89 @@ pub fn load_frame(
     init: Vec<InitDetection>,
     intrinsics: [f64; 4],
 ) -> Result<Frame, FrameError> {
+    let Loaded { stamp, depth, mask, camera, ground_truth, instance_areas, meta_absent } = load_common(key, paths, intrinsics)?;
+    let mut detections = Vec::with_capacity(init.len());
+    for (k, d) in init.into_iter().enumerate() {
+        let seg = d
+            .segmentation
+            .decode_for(depth.width, depth.height)
+            .map_err(|source| FrameError::Rle { index: k, source })?;
+        let points = back_project(&seg.pixels, &depth, &camera);
+        let paired = pair(d.obj_id, &seg.pixels, &mask, &instance_areas, &ground_truth);
+        let p = &d.pose_est;
+        detections.push(Detection {
+            id: key.detection_id(k),
+            class_id: d.obj_id,
+            pose: PoseEstimate {
+                rotation: Matrix3::new(
+                    p[0][0], p[0][1], p[0][2], p[1][0], p[1][1], p[1][2], p[2][0], p[2][1], p[2][2],
+                ),
+                translation: Vector3::new(p[0][3], p[1][3], p[2][3]),
+                size: Vector3::from(d.scale_est),
+            },
+            score: d.score,
+            points,
+            ground_truth: paired.map(|p| p.0),
+            overlap: paired.map_or(0.0, |p| p.1),
+        });
+    }
+    Ok(Frame {
+        key,
+        stamp,
+        camera,
+        detections,
+        ground_truth,
+        meta_absent,
+        ground_truth_only: false,
+    })
+}
+
+/// Reads one frame in ground-truth-only mode (the train split, which has no initial
+/// poses): one cloud per ground-truth instance present in the mask, its instance
+/// mask's pixels with depth, id `scene_N/XXXX/gt_<index>`. An instance absent from the
+/// mask gets no cloud (its ground truth is still written).
+pub fn load_ground_truth_frame(key: FrameKey, paths: &FramePaths, intrinsics: [f64; 4]) -> Result<Frame, FrameError> {
+    let Loaded { stamp, depth, mask, camera, ground_truth, instance_areas, meta_absent } = load_common(key, paths, intrinsics)?;
+    let detections = ground_truth
+        .iter()
+        .enumerate()
+        .filter_map(|(i, g)| {
+            let id = u8::try_from(g.instance_id).ok().filter(|&id| id < 255 && instance_areas[usize::from(id)] > 0)?;
+            let seg: Vec<bool> = mask.ids.iter().map(|&m| m == id).collect();
+            Some(Detection {
+                id: format!("{key}/gt_{i}"),
+                class_id: g.class_id,
+                pose: g.pose,
+                score: 1.0,
+                points: back_project(&seg, &depth, &camera),
+                ground_truth: Some(i),
+                overlap: 1.0,
+            })
+        })
+        .collect();
+    Ok(Frame {
+        key,
+        stamp,
+        camera,
+        detections,
+        ground_truth,
+        meta_absent,
+        ground_truth_only: true,
+    })
+}
+
+/// What both modes read of a frame.
+struct Loaded {
+    stamp: (i32, u32),
+    depth: DepthImage,
+    mask: InstanceMask,
+    camera: Camera,
+    ground_truth: Vec<GroundTruth>,
+    instance_areas: [usize; 256],
+    meta_absent: usize,
+}
+
+fn load_common(key: FrameKey, paths: &FramePaths, intrinsics: [f64; 4]) -> Result<Loaded, FrameError> {
     let stamp = key.stamp().ok_or(FrameError::FrameNumber)?;
     let depth = depth::read_depth(&paths.depth)?;
     let mask = depth::read_mask(&paths.mask)?;
@@ -320,39 +407,7 @@ pub fn load_frame(
         height: depth.height,
     };
     let ground_truth: Vec<GroundTruth> = labels.into_iter().map(ground_truth_of).collect();
-    let mut detections = Vec::with_capacity(init.len());
-    for (k, d) in init.into_iter().enumerate() {
-        let seg = d
-            .segmentation
-            .decode_for(depth.width, depth.height)
-            .map_err(|source| FrameError::Rle { index: k, source })?;
-        let points = back_project(&seg.pixels, &depth, &camera);
-        let paired = pair(d.obj_id, &seg.pixels, &mask, &instance_areas, &ground_truth);
-        let p = &d.pose_est;
-        detections.push(Detection {
-            id: key.detection_id(k),
-            class_id: d.obj_id,
-            pose: PoseEstimate {
-                rotation: Matrix3::new(
-                    p[0][0], p[0][1], p[0][2], p[1][0], p[1][1], p[1][2], p[2][0], p[2][1], p[2][2],
-                ),
-                translation: Vector3::new(p[0][3], p[1][3], p[2][3]),
-                size: Vector3::from(d.scale_est),
-            },
-            score: d.score,
-            points,
-            ground_truth: paired.map(|p| p.0),
-            overlap: paired.map_or(0.0, |p| p.1),
-        });
-    }
-    Ok(Frame {
-        key,
-        stamp,
-        camera,
-        detections,
-        ground_truth,
-        meta_absent,
-    })
+    Ok(Loaded { stamp, depth, mask, camera, ground_truth, instance_areas, meta_absent })
 }
 
 fn ground_truth_of(l: LabelInstance) -> GroundTruth {

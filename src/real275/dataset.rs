@@ -38,9 +38,12 @@ pub enum DatasetError {
 pub struct Options {
     /// The NOCS `REAL` directory (holding `test_list.txt` and `real_test/`).
     pub root: PathBuf,
-    /// CATRE's initial-pose JSON.
-    pub init: PathBuf,
-    /// The frame list; `<root>/test_list.txt` when `None`.
+    /// CATRE's initial-pose JSON; `None` converts in ground-truth-only mode (the
+    /// train split): one cloud per ground-truth instance, cut by its instance mask,
+    /// and no initial detections.
+    pub init: Option<PathBuf>,
+    /// The frame list; `<root>/test_list.txt` (with `init`) or `<root>/train_list.txt`
+    /// (ground-truth-only) when `None`.
     pub list: Option<PathBuf>,
     /// Only these scene numbers (all when empty).
     pub scenes: Vec<u32>,
@@ -56,12 +59,34 @@ impl Options {
         let c = Camera::REAL275;
         Options {
             root: root.into(),
-            init: init.into(),
+            init: Some(init.into()),
             list: None,
             scenes: Vec::new(),
             limit: None,
             intrinsics: [c.fx, c.fy, c.cx, c.cy],
         }
+    }
+}
+
+impl Options {
+    /// Options for the train split (`<root>/train_list.txt`, ground truth only) with the
+    /// REAL275 intrinsics.
+    pub fn ground_truth_only(root: impl Into<PathBuf>) -> Options {
+        let c = Camera::REAL275;
+        Options {
+            root: root.into(),
+            init: None,
+            list: None,
+            scenes: Vec::new(),
+            limit: None,
+            intrinsics: [c.fx, c.fy, c.cx, c.cy],
+        }
+    }
+
+    /// The frame list this conversion reads.
+    pub fn list_path(&self) -> PathBuf {
+        let default = if self.init.is_some() { "test_list.txt" } else { "train_list.txt" };
+        self.list.clone().unwrap_or_else(|| self.root.join(default))
     }
 }
 
@@ -81,7 +106,7 @@ pub struct Summary {
     pub frames_listed: usize,
     /// Frames written.
     pub frames_converted: usize,
-    /// Initial detections written.
+    /// Initial detections written (in ground-truth-only mode: instance clouds).
     pub detections: usize,
     /// Detections whose mask held no point with depth (written, with an empty cloud).
     pub empty_clouds: usize,
@@ -135,7 +160,7 @@ impl std::fmt::Display for Summary {
 
 /// The selected frames: (key, list line) in list order.
 pub fn frame_list(opts: &Options) -> Result<Vec<(FrameKey, String)>, DatasetError> {
-    let path = opts.list.clone().unwrap_or_else(|| opts.root.join("test_list.txt"));
+    let path = opts.list_path();
     let text = std::fs::read_to_string(&path).map_err(|source| DatasetError::List {
         path: path.clone(),
         source,
@@ -171,13 +196,16 @@ pub fn convert<E>(
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Summary, ConvertError<E>> {
     let frames = frame_list(opts)?;
-    let mut init = InitPoses::read(&opts.init).map_err(DatasetError::from)?;
+    let mut init = match &opts.init {
+        Some(path) => Some(InitPoses::read(path).map_err(DatasetError::from)?),
+        None => None,
+    };
     let mut summary = Summary {
         frames_listed: frames.len(),
         ..Summary::default()
     };
     for (done, (key, rel)) in frames.iter().enumerate() {
-        match load(opts, &mut init, *key, rel) {
+        match load(opts, init.as_mut(), *key, rel) {
             Ok(frame) => {
                 sink(&frame).map_err(ConvertError::Sink)?;
                 summary.frames_converted += 1;
@@ -208,9 +236,15 @@ pub fn convert<E>(
     Ok(summary)
 }
 
-fn load(opts: &Options, init: &mut InitPoses, key: FrameKey, rel: &str) -> Result<Frame, FrameError> {
-    let dets = init.take(&key.to_string()).ok_or(FrameError::NoInitEntry)??;
-    convert::load_frame(key, &FramePaths::new(&opts.root, rel), dets, opts.intrinsics)
+fn load(opts: &Options, init: Option<&mut InitPoses>, key: FrameKey, rel: &str) -> Result<Frame, FrameError> {
+    let paths = FramePaths::new(&opts.root, rel);
+    match init {
+        Some(init) => {
+            let dets = init.take(&key.to_string()).ok_or(FrameError::NoInitEntry)??;
+            convert::load_frame(key, &paths, dets, opts.intrinsics)
+        }
+        None => convert::load_ground_truth_frame(key, &paths, opts.intrinsics),
+    }
 }
 
 /// Why [`convert`] stopped.

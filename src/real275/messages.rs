@@ -157,6 +157,7 @@ mod tests {
             ],
             ground_truth: vec![gt(1, 6, false), gt(2, 1, true), gt(3, 6, true)],
             meta_absent: 0,
+            ground_truth_only: false,
         };
         let m = frame_messages(&frame);
         assert_eq!(

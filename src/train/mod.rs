@@ -1,4 +1,5 @@
-//! Training GeoReF: data on the fly from synthetic views of the train instances,
+//! Training GeoReF: data on the fly from synthetic views of the train instances
+//! and/or from recorded bags with ground truth,
 //! the release's losses over four detached refinement steps, AdamW with a
 //! warm-up + flat + cosine schedule, resumable checkpoints.
 
@@ -13,3 +14,5 @@ pub mod log;
 pub mod run;
 pub mod data;
 pub mod init;
+pub mod bags;
+pub mod source;
