@@ -20,6 +20,10 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+fn args(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 fn georef(args: &[&str], dir: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_georef")).args(args).current_dir(dir).output().unwrap()
 }
@@ -90,7 +94,6 @@ fn fine_tuning_on_a_converted_real275_bag_and_a_rendered_one_lowers_the_held_out
         .map(String::from)
         .to_vec()
     };
-    let args = |v: &[String]| -> Vec<&str> { v.iter().map(String::as_str).collect() };
     let base = dir.join("base");
     let log = ok(georef(&args(&common(&base, "2")), dir));
     assert!(log.contains("training bag") && log.contains("validation bag"), "{log}");

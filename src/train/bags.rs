@@ -435,7 +435,7 @@ fn usable_truth(class: &str, estimate: &PoseEstimate, handle_visible: Option<boo
 /// Indexes one MCAP file: pass 1 reads the (small) ground truth and detections by
 /// stamp, pass 2 the clouds, which are checked and forgotten.
 fn index_file(file: &McapFile, fi: u32, with_initial: bool, entries: &mut Vec<Entry>, report: &mut BagReport) -> Result<(), BagSetError> {
-    let mut truth: HashMap<Time, FrameTruth> = HashMap::new();
+    let mut truth: BTreeMap<Time, FrameTruth> = BTreeMap::new();
     let gt_ok = file.carries::<Detection3DArray>(TOPIC_GROUND_TRUTH);
     let det_ok = with_initial && file.carries::<Detection3DArray>(TOPIC_DETECTIONS);
     let clouds_ok = file.carries::<ObjectCloudArray>(TOPIC_OBJECT_CLOUDS);
