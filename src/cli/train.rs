@@ -71,7 +71,7 @@ pub struct Args {
     /// fine-tuning.
     #[arg(long, conflicts_with = "resume")]
     init_from: Option<PathBuf>,
-    /// Train on recorded bags (MCAP files, or rosbag2 directories of MCAP files): every
+    /// Train on recorded bags (MCAP files, or rosbag2 directories): every
     /// object cloud with a `/georef/ground_truth` entry of its id and stamp.
     #[arg(long, num_args = 1..)]
     bags: Vec<PathBuf>,

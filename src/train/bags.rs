@@ -1,4 +1,4 @@
-//! Training samples from recorded bags (`georef record`, `ros2 bag record`, the REAL275
+//! Training samples from recorded bags (files or rosbag2 directories; `georef record`, `ros2 bag record`, the REAL275
 //! converter, `georef synth`): every object cloud of `/georef/object_clouds` whose id
 //! has an entry in the `/georef/ground_truth` array of the same stamp.
 //!
@@ -139,9 +139,14 @@ pub enum BagSetError {
     /// short; reading samples on demand needs one.
     #[error("{0}: the MCAP file has no summary (chunk index); rewrite it (e.g. `mcap recover`) to train on it")]
     NoIndex(PathBuf),
-    /// A rosbag2 directory without MCAP files.
-    #[error("{0}: a directory without .mcap files (only MCAP storage is supported, not sqlite3)")]
-    NoMcapFiles(PathBuf),
+    /// The path is neither an MCAP file nor a rosbag2 directory of them.
+    #[error("{path}: {source}")]
+    NotABag {
+        /// The path given.
+        path: PathBuf,
+        /// Why.
+        source: crate::bag::BagError,
+    },
     /// No bag yielded a single sample.
     #[error("no usable sample in {0}")]
     Empty(String),
@@ -155,26 +160,11 @@ pub enum BagSetError {
     },
 }
 
-/// The MCAP files of a bag argument: the file itself, or a rosbag2 directory's
-/// `*.mcap` files in name order (rosbag2 names its splits `<name>_<k>.mcap`).
+/// The MCAP files of a bag argument: the file itself, or those a rosbag2 directory's
+/// `metadata.yaml` lists ([`crate::bag::BagInput`]).
 pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>, BagSetError> {
-    let io = |source| BagSetError::Io { path: path.to_path_buf(), source };
-    if !path.is_dir() {
-        std::fs::metadata(path).map_err(io)?;
-        return Ok(vec![path.to_path_buf()]);
-    }
-    let mut files = Vec::new();
-    for e in std::fs::read_dir(path).map_err(io)? {
-        let p = e.map_err(io)?.path();
-        if p.is_file() && p.extension().is_some_and(|x| x == "mcap") {
-            files.push(p);
-        }
-    }
-    files.sort();
-    if files.is_empty() {
-        return Err(BagSetError::NoMcapFiles(path.to_path_buf()));
-    }
-    Ok(files)
+    let input = crate::bag::BagInput::open(path).map_err(|source| BagSetError::NotABag { path: path.to_path_buf(), source })?;
+    Ok(input.files().to_vec())
 }
 
 /// The (device, inode) pairs of a bag's files: two bags overlap when they share one,
