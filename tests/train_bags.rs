@@ -195,6 +195,18 @@ fn bags_with_missing_truth_mismatched_ids_or_broken_clouds_are_skipped_with_reas
     let s = set.draw(&mut rng).unwrap();
     assert_eq!((s.category, s.points.len(), s.symmetric), (georef::geometry::Category::Mug, 50, false));
 
+    // The same kind of frame in a rosbag2 directory (metadata.yaml + MCAP) is read too.
+    let rosbag2 = tmp.path().join("rosbag2_dir");
+    let mut w = BagWriter::create_dir(&rosbag2).unwrap();
+    w.add_topic::<ObjectCloudArray>(TOPIC_OBJECT_CLOUDS, &Qos::default()).unwrap();
+    w.add_topic::<Detection3DArray>(TOPIC_GROUND_TRUTH, &Qos::default()).unwrap();
+    w.write(TOPIC_OBJECT_CLOUDS, t(2), &ObjectCloudArray { header: header(2), clouds: vec![cloud("a", 2, 0.6)] }).unwrap();
+    let one = Detection3DArray { header: header(2), detections: vec![ground_truth_message(&header(2), &gts[0])] };
+    w.write(TOPIC_GROUND_TRUTH, t(2), &one).unwrap();
+    w.finish().unwrap();
+    let dir_set = BagSet::open(std::slice::from_ref(&rosbag2)).unwrap();
+    assert_eq!((dir_set.len(), dir_set.reports()[0].files.len()), (1, 1));
+
     // A bag with no usable sample is a clear error, not a panic or an empty run.
     let empty = tmp.path().join("empty.mcap");
     let mut w = BagWriter::create(&empty).unwrap();
