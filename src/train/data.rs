@@ -136,6 +136,9 @@ pub fn sensor_variants(base: &SceneConfig) -> Vec<SceneConfig> {
     vec![base.clone(), noisy, clean, leaky]
 }
 
+/// What training renders: the sensor variants' pools, category-weighted.
+pub type RenderedScenes = CategoryWeighted<Mixture<SceneSource>>;
+
 /// Draws from one of several sources, chosen uniformly per sample.
 pub struct Mixture<S> {
     sources: Vec<S>,
