@@ -17,6 +17,7 @@ pub mod georef_msgs;
 pub mod pointcloud;
 pub mod sensor_msgs;
 pub mod std_msgs;
+pub mod type_hash;
 pub mod vision_msgs;
 pub mod visualization_msgs;
 
