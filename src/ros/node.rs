@@ -2,7 +2,7 @@
 //! diagnostics and shutdown.
 //!
 //! Threads: a tokio runtime runs the DDS-facing tasks (the three input streams and the
-//! pairing, the parameter services, diagnostics, ros2-client's spinner); one dedicated
+//! pairing, the parameter services, diagnostics, the discovery watch); one dedicated
 //! worker thread runs the refiner. They meet only at the bounded [`FrameQueue`], so a
 //! slow network can never stall DDS.
 
@@ -20,9 +20,11 @@ use crate::status::StatusCode;
 use crate::ros::args::{resolve_topic, RosArgs};
 use crate::ros::context::DdsEnv;
 use crate::ros::engine::{self, EngineEffects, SharedRefiner};
+use crate::ros::graph::{GraphWatch, LocalEndpoint};
 use crate::ros::param_server::{ParamServer, SharedParams};
 use crate::ros::params::{FramePolicy, ParamTable};
 use crate::ros::queue::FrameQueue;
+use crate::ros::rosout::Rosout;
 use crate::ros::stats::Stats;
 use crate::ros::yaml;
 use anyhow::Context as _;
@@ -181,9 +183,12 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
 
     let env = DdsEnv::from_env()?;
     let context = env.context()?;
+    // Our own /rosout writer (ros2-client's carries nothing the node logs), and no
+    // ros2-client spinner: its /clock reader has the wrong type (see graph_task below).
     let mut node = context
-        .new_node(node_name, NodeOptions::new().enable_rosout(true).start_parameter_services(false))
+        .new_node(node_name, NodeOptions::new().enable_rosout(false).start_parameter_services(false))
         .context("creating the ROS 2 node")?;
+    let rosout = Rosout::start(&mut node, &context, &fq_name)?;
     let topics = TopicNames::resolve(&namespace, &name, &setup.ros_args.remaps);
     tracing::info!(
         "node {fq_name} on domain {} ({:?}); inputs {}, {}, {}; outputs {}, {}, {}",
@@ -210,16 +215,23 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     let diagnostics: Publisher<DiagnosticArray> =
         node.create_publisher(&make_topic::<DiagnosticArray>(&node, &topics.diagnostics, &diag_qos)?, None)?;
     let param_server = ParamServer::new(&mut node, &context.get_parameter_events_topic())?;
-    let spinner = node.spinner().context("starting the ROS 2 spinner")?;
+    let locals = vec![
+        local::<CameraInfo>(sub_info.guid(), &topics.camera_info, "publishers")?,
+        local::<ObjectCloudArray>(sub_clouds.guid(), &topics.object_clouds, "publishers")?,
+        local::<Detection3DArray>(sub_dets.guid(), &topics.detections, "publishers")?,
+        local::<Detection3DArray>(outputs.refined.guid(), &topics.refined, "subscribers")?,
+        local::<RefinementStatus>(outputs.status.guid(), &topics.status, "subscribers")?,
+        local::<MarkerArray>(outputs.markers.guid(), &topics.markers, "subscribers")?,
+    ];
 
     let stats = Arc::new(Stats::default());
     let queue: Arc<FrameQueue<Pending>> = Arc::new(FrameQueue::default());
 
-    let spinner_task = tokio::spawn(async move {
-        if let Err(e) = spinner.spin().await {
-            tracing::warn!("ros2-client spinner stopped: {e:?}");
-        }
-    });
+    // Matches and type checks from the participant's discovery events: this task is
+    // the events' only reader, in place of ros2-client's spinner (which would also
+    // create a `/clock` reader typed builtin_interfaces/msg/Time for a sim time the
+    // node does not use).
+    let graph_task = tokio::spawn(watch_graph(context.domain_participant(), locals));
     let effects = Arc::new(EngineEffects { refiner: refiner.clone() });
     let param_task = tokio::spawn(param_server.serve(params.clone(), effects));
     let diag_task = tokio::spawn(diagnostics_loop(diagnostics, params.clone(), stats.clone(), fq_name.clone()));
@@ -232,26 +244,13 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
         })?
     };
 
-    let intake = intake_loop(&sub_info, &sub_clouds, &sub_dets, &queue, &params, &outputs, &stats);
-    tokio::pin!(intake);
+    let mut intake = Box::pin(intake_loop(&sub_info, &sub_clouds, &sub_dets, &queue, &params, &outputs, &stats));
     let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
     let mut sigint = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())?;
-    let mut matches = MatchLog::default();
-    let mut watch = tokio::time::interval(Duration::from_millis(100));
-    loop {
-        tokio::select! {
-            _ = &mut intake => break,
-            _ = sigint.recv() => { tracing::info!("SIGINT: shutting down"); break }
-            _ = sigterm.recv() => { tracing::info!("SIGTERM: shutting down"); break }
-            _ = watch.tick() => matches.update([
-                (&topics.camera_info, "publishers", sub_info.get_publisher_count(&node)),
-                (&topics.object_clouds, "publishers", sub_clouds.get_publisher_count(&node)),
-                (&topics.detections, "publishers", sub_dets.get_publisher_count(&node)),
-                (&topics.refined, "subscribers", outputs.refined.get_subscription_count(&node)),
-                (&topics.status, "subscribers", outputs.status.get_subscription_count(&node)),
-                (&topics.markers, "subscribers", outputs.markers.get_subscription_count(&node)),
-            ]),
-        }
+    tokio::select! {
+        _ = &mut intake => {}
+        _ = sigint.recv() => tracing::info!("SIGINT: shutting down"),
+        _ = sigterm.recv() => tracing::info!("SIGTERM: shutting down"),
     }
     // Frames still waiting are dropped; the frame being refined may finish.
     let waiting = queue.drain();
@@ -264,24 +263,59 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     } else {
         tracing::warn!("the worker is still refining; exiting without it");
     }
-    param_task.abort();
-    diag_task.abort();
-    // Dropping the node (at return) stops the spinner task itself.
-    drop(spinner_task);
+    // Every endpoint goes before the participant: RustDDS announces an endpoint's
+    // removal only while its event loop runs, and stops that loop when the last
+    // participant handle drops; peers would otherwise keep our endpoints until our
+    // lease expires.
+    for task in [param_task, diag_task, graph_task] {
+        task.abort();
+        let _ = task.await;
+    }
+    drop(intake);
+    drop((sub_info, sub_clouds, sub_dets, outputs));
+    rosout.stop();
+    // Also sends the participant's node list without this node.
+    drop(node);
+    // Discovery sends the removals from its own thread; give it a moment before the
+    // participant stops (see launch_notes.md, "Shutdown").
+    tokio::time::sleep(SHUTDOWN_FLUSH).await;
+    drop(context);
     Ok(())
 }
 
-/// The matched peers of each input and output, logged when they change: DDS discovery
-/// is not symmetric (a peer may see us before we see it), so "matched" here is the
-/// node's own side, the one that decides whether a sample reaches us or them.
-#[derive(Default)]
-struct MatchLog(std::collections::HashMap<String, usize>);
+/// How long the participant outlives the node's endpoints at shutdown, so that their
+/// removals (SEDP disposes, the updated `ros_discovery_info`) reach the wire.
+const SHUTDOWN_FLUSH: Duration = Duration::from_millis(250);
 
-impl MatchLog {
-    fn update<'a>(&mut self, counts: impl IntoIterator<Item = (&'a String, &'static str, usize)>) {
-        for (topic, what, n) in counts {
-            if self.0.insert(topic.clone(), n).unwrap_or(0) != n {
-                tracing::info!("{topic}: {n} matched {what}");
+/// A local endpoint for the [`GraphWatch`], with the RIHS01 hash of its type.
+fn local<M: RosMessage>(guid: rustdds::GUID, topic: &str, peers: &'static str) -> anyhow::Result<LocalEndpoint> {
+    let type_hash = crate::msgs::type_hash::rihs01(M::DEFINITION).with_context(|| format!("type hash of {}", M::ros_name()))?;
+    Ok(LocalEndpoint { guid, topic: topic.to_string(), type_name: M::dds_type_name(), type_hash, peers })
+}
+
+/// Feeds the participant's discovery events to a [`GraphWatch`] and logs what it says:
+/// DDS discovery is not symmetric (a peer may see us before we see it), so "matched"
+/// here is the node's own side, the one that decides whether a sample reaches us or them.
+async fn watch_graph(participant: rustdds::DomainParticipant, locals: Vec<LocalEndpoint>) {
+    use rustdds::StatusEvented as _;
+    let listener = participant.status_listener();
+    let mut events = std::pin::pin!(listener.as_async_status_stream());
+    let mut watch = GraphWatch::new(locals);
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    loop {
+        tokio::select! {
+            e = events.next() => match e {
+                Some(e) => watch.event(&e),
+                None => return,
+            },
+            _ = tick.tick() => {
+                let (warnings, changes) = watch.report();
+                for w in warnings {
+                    tracing::warn!("{w}");
+                }
+                for c in changes {
+                    tracing::info!("{c}");
+                }
             }
         }
     }

@@ -18,12 +18,14 @@ if [ "$(cat "$VENV/.georef-stamp" 2>/dev/null)" != "$req_stamp" ]; then
     "$PY" -m venv "$VENV"
     "$VENV/bin/pip" install -q --disable-pip-version-check -r tests/ros2/requirements.txt
     # The wheels' exported <pkg>__rosidl_generator_py targets name the wheel builder's
-    # Python include directory; point them at this venv's, or every package that
-    # depends on them fails to configure.
-    builder_inc=$(grep -rhoE '/opt/python/cp3[0-9]+-cp3[0-9]+/include/python3\.[0-9]+' "$VENV/share" | sort -u | head -n1 || true)
-    if [ -n "$builder_inc" ]; then
-        venv_inc=$("$VENV/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["include"])')
-        grep -rlF "$builder_inc" "$VENV/share" | xargs -r sed -i "s|$builder_inc|$venv_inc|g"
+    # Python (its include directory and its numpy's); point them at this venv's, or
+    # every package that depends on them fails to configure.
+    exports=$(find "$VENV/share" -name '*__rosidl_generator_pyExport.cmake')
+    builder=$(grep -hoE '/opt/python/cp3[0-9]+-cp3[0-9]+' $exports | sort -u | head -n1 || true)
+    if [ -n "$builder" ]; then
+        read -r inc site < <("$VENV/bin/python" -c 'import sysconfig as s; print(s.get_paths()["include"], s.get_paths()["purelib"])')
+        pyver=$("$VENV/bin/python" -c 'import sys; print("python%d.%d" % sys.version_info[:2])')
+        sed -i -e "s|$builder/include/$pyver|$inc|g" -e "s|$builder/lib/$pyver/site-packages|$site|g" $exports
     fi
     echo "$req_stamp" > "$VENV/.georef-stamp"
     echo "ros2 venv installed in $(( $(date +%s) - t0 )) s"
