@@ -43,12 +43,16 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     georef::memory::keep_freed_memory();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+    use tracing_subscriber::prelude::*;
+    tracing_subscriber::registry()
+        .with(
+            tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_filter(
+                tracing_subscriber::EnvFilter::try_from_default_env()
+                    .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+            ),
         )
-        .with_writer(std::io::stderr)
+        // Inert until the node starts; then its INFO and above also go to /rosout.
+        .with(georef::ros::rosout::layer())
         .init();
     match Cli::parse().command {
         Command::CheckParity(a) => cli::check_parity::run(a),
