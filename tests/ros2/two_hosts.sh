@@ -40,11 +40,13 @@ start_node() { # start_node LOG [VAR=VALUE...]
         "$GEOREF" node --params config/georef.yaml -p "model_path:=$MODEL" -p diagnostics_period:=0.5 \
         2> "$log" &
     node_pid=$!
-    for _ in $(seq 300); do grep -q "inputs /camera/camera_info" "$log" && return 0; sleep 0.1; done
+    for _ in $(seq 300); do grep -qs "inputs /camera/camera_info" "$log" && return 0; sleep 0.1; done
     echo "the node did not start:"; cat "$log"; return 1
 }
 stop_node() {
-    kill -TERM "$node_pid"; wait "$node_pid"
+    kill -TERM "$node_pid"
+    local rc=0; wait "$node_pid" || rc=$?
+    [ $rc = 0 ] || { echo "the node exited with $rc at SIGTERM"; return 1; }
 }
 
 echo "== default discovery range: node on perception, rclpy on robot"
