@@ -81,7 +81,7 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
         let mut text = Text::default();
         event.record(&mut text);
         let log = Log {
-            stamp: now(),
+            stamp: ros2_client::builtin_interfaces::Time::now(),
             level,
             name: sink.logger.clone(),
             msg: text.0,
@@ -95,11 +95,6 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
             SINK.lock().unwrap_or_else(|e| e.into_inner()).take();
         }
     }
-}
-
-fn now() -> ros2_client::builtin_interfaces::Time {
-    let d = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
-    ros2_client::builtin_interfaces::Time { sec: d.as_secs() as i32, nanosec: d.subsec_nanos() }
 }
 
 /// The rosout logger name of a node, as rcl derives it: the fully qualified name
