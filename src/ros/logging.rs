@@ -255,6 +255,8 @@ pub fn init() -> LogGuard {
         .with(filter())
         .with(limit.clone())
         .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+        // Inert until the node starts; then its INFO and above also go to /rosout.
+        .with(crate::ros::rosout::layer())
         .init();
     let stop = Arc::new((Mutex::new(false), std::sync::Condvar::new()));
     let flusher = {
