@@ -1,10 +1,11 @@
 //! Forward latency of the fast inference path: presets paper (the parity fixture's
-//! weights) and compact (random weights), batch 1 and 8, on the fixture's inputs.
+//! weights) and compact (random weights), batch 1 and 8, on the fixture's inputs, in the
+//! default kernel mode (`GEOREF_CPU`, else the best), and paper batch 1 in every mode.
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
 use criterion::{criterion_group, criterion_main, Criterion};
-use georef::model::{Config, GeoRef};
+use georef::model::{Config, CpuMode, GeoRef};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -43,7 +44,7 @@ fn process_cpu_time() -> Duration {
 fn bench(c: &mut Criterion) {
     // The allocator settings of the `georef` binary, so both report the same latency.
     georef::memory::keep_freed_memory();
-    let paper = GeoRef::load(&Config::paper(), &fixture("weights.safetensors"), &Device::Cpu).unwrap();
+    let mut paper = GeoRef::load(&Config::paper(), &fixture("weights.safetensors"), &Device::Cpu).unwrap();
     let varmap = VarMap::new();
     let compact = GeoRef::from_varmap(&Config::compact(), &varmap, &Device::Cpu).unwrap();
     let mut group = c.benchmark_group("forward");
@@ -56,6 +57,17 @@ fn bench(c: &mut Criterion) {
             });
         }
     }
+    group.finish();
+
+    let mut group = c.benchmark_group("forward_kernels");
+    group.sample_size(10);
+    let default_mode = paper.cpu_mode();
+    let (obs, prior, size) = inputs(1, paper.config().num_points());
+    for mode in CpuMode::supported() {
+        paper.set_cpu_mode(mode).unwrap();
+        group.bench_function(format!("paper/{mode}/b1"), |b| b.iter(|| paper.forward(&obs, &prior, &size).unwrap()));
+    }
+    paper.set_cpu_mode(default_mode).unwrap();
     group.finish();
 
     // The same forwards measured in CPU time summed over all threads: on a machine whose

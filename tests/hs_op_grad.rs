@@ -24,7 +24,7 @@ fn case(seed: u64) -> Case {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let v: Vec<f32> = (0..CLOUDS * N * 3).map(|_| rng.random_range(-1.0f32..1.0)).collect();
     let mut local = vec![0u32; CLOUDS * N * K];
-    knn::knn_points(&v, CLOUDS, N, K, &mut local);
+    knn::knn_points(georef::model::CpuMode::default(), &v, CLOUDS, N, K, &mut local);
     let global = local.iter().enumerate().map(|(e, &j)| j + ((e / (N * K)) * N) as u32).collect();
     Case { v, local, global }
 }

@@ -3,7 +3,7 @@
 //! of four refinement steps (with a pose update local to this test).
 
 use candle_core::{Device, Tensor};
-use georef::model::{Config, GeoRef, HeadOutputs};
+use georef::model::{Config, CpuMode, GeoRef, HeadOutputs};
 use nalgebra::{Matrix3, Vector3};
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -92,11 +92,25 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
 }
 
-/// Runs the 4 steps with one forward path, checking everything against the fixture.
+/// Runs the 4 steps with one forward path, checking everything against the fixture; the
+/// fast path in every instruction set this CPU has (`GEOREF_CPU`'s modes).
 fn check(weights: &str, train_path: bool) {
+    let mut net = GeoRef::load(&Config::paper(), &fixture(weights), &Device::Cpu).unwrap();
+    if train_path {
+        check_net(&net, &format!("{weights} candle"), true);
+        return;
+    }
+    let modes = CpuMode::supported();
+    assert!(modes.contains(&CpuMode::Portable));
+    for mode in modes {
+        net.set_cpu_mode(mode).unwrap();
+        assert_eq!(net.cpu_mode(), mode);
+        check_net(&net, &format!("{weights} fast {mode}"), false);
+    }
+}
+
+fn check_net(net: &GeoRef, label: &str, train_path: bool) {
     let cases = Cases::load();
-    let net = GeoRef::load(&Config::paper(), &fixture(weights), &Device::Cpu).unwrap();
-    let label = format!("{weights} {}", if train_path { "candle" } else { "fast" });
     let k = cases.f64s("input.camera_k");
     let mut poses = initial_poses(&cases);
     for step in 1..=4 {

@@ -3,7 +3,7 @@
 //! the safetensors and the PyTorch-checkpoint copy of the weights.
 
 use candle_core::Device;
-use georef::model::{Config, GeoRef};
+use georef::model::{Config, CpuMode, GeoRef};
 use georef::priors::Priors;
 use georef::refine::parity::ParityFixture;
 use georef::refine::GeoRefRefiner;
@@ -47,9 +47,18 @@ fn recorded_heads_reproduce_the_recorded_first_step() {
     }
 }
 
+/// The whole refiner against the fixture, in every instruction set this CPU has.
 fn check(weights: &str) {
+    for mode in CpuMode::supported() {
+        check_mode(weights, mode);
+    }
+}
+
+fn check_mode(weights: &str, mode: CpuMode) {
     let cfg = Config::paper();
-    let model = GeoRef::load(&cfg, &Path::new(FIXTURE).join(weights), &Device::Cpu).unwrap();
+    let mut model = GeoRef::load(&cfg, &Path::new(FIXTURE).join(weights), &Device::Cpu).unwrap();
+    model.set_cpu_mode(mode).unwrap();
+    let weights = format!("{weights} {mode}");
     let refiner = GeoRefRefiner::new(model, Priors::empty(), Device::Cpu);
     let fixture = ParityFixture::load(Path::new(FIXTURE), cfg.num_points()).unwrap();
     let results: Vec<_> = refiner

@@ -1,16 +1,16 @@
-//! `georef bench`: refinement latency per detection, for presets, iteration counts and
+//! `georef bench`: refinement latency per detection, for presets, kernel modes, iteration counts and
 //! batch sizes, as medians over repeated runs of the full refiner (sampling included).
 
 use anyhow::{ensure, Context, Result};
 use candle_core::Device;
 use georef::geometry::{Camera, Category, PoseEstimate};
-use georef::model::{Config, GeoRef};
+use georef::model::{Config, CpuMode, GeoRef};
 use georef::priors::Priors;
 use georef::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// A network width preset.
@@ -41,6 +41,10 @@ pub struct Args {
     /// Timed calls per configuration (after one warm-up call).
     #[arg(long, default_value_t = 10)]
     pub samples: usize,
+    /// Kernel instruction sets to time (comma-separated: avx512, avx2, portable, auto, or
+    /// all = every one this CPU has); default: `GEOREF_CPU`, else the best this CPU has.
+    #[arg(long, value_delimiter = ',')]
+    pub cpu: Vec<String>,
     /// The category priors directory.
     #[arg(long, default_value_os_t = Priors::shipped_dir())]
     pub priors: PathBuf,
@@ -48,7 +52,7 @@ pub struct Args {
 
 /// Synthetic detections: each category's mean shape posed in front of the camera at a
 /// metric size, with depth noise, and the initial estimate perturbed from that pose.
-fn detections(priors: &Priors, count: usize, rng: &mut ChaCha8Rng) -> Vec<Detection> {
+fn detections(priors: &Priors, count: usize, points: usize, rng: &mut ChaCha8Rng) -> Vec<Detection> {
     (0..count)
         .map(|i| {
             let category = Category::ALL[i % Category::ALL.len()];
@@ -60,7 +64,7 @@ fn detections(priors: &Priors, count: usize, rng: &mut ChaCha8Rng) -> Vec<Detect
                 .unwrap_or(&[])
                 .iter()
                 .cycle()
-                .take(2000)
+                .take(points)
                 .map(|p| {
                     let noise = Vector3::new(0.0, 0.0, rng.random_range(-0.003..0.003));
                     Point3::from(rotation * size.component_mul(&p.cast::<f64>()) + translation + noise).cast::<f32>()
@@ -115,7 +119,8 @@ fn process_cpu_ns() -> Option<u64> {
     Some(total)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median of `v` (the mean of the middle two for an even count).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     let m = v.len() / 2;
     if v.len() % 2 == 1 {
@@ -125,76 +130,116 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+/// The model's own latency (ms per call, one sample per call, after one warm-up call)
+/// for `count` detections of `points` points each, `iterations` steps: the figure the
+/// node's latency is compared with by `georef bench-node`. Loads `model` as the node does.
+pub(crate) fn model_call_ms(model: &Path, count: usize, points: usize, iterations: usize, samples: usize) -> Result<Vec<f64>> {
+    let cfg = Config::load_beside(model).with_context(|| format!("model config for {}", model.display()))?;
+    let net = GeoRef::load(&cfg, model, &Device::Cpu).with_context(|| format!("loading {}", model.display()))?;
+    let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
+    let refiner = GeoRefRefiner::new(net, priors.clone(), Device::Cpu);
+    let dets = detections(&priors, count, points, &mut ChaCha8Rng::seed_from_u64(1));
+    let options = RefineOptions { iterations, seed: 0 };
+    std::hint::black_box(refiner.refine_batch(&Camera::REAL275, &dets, &options));
+    Ok((0..samples)
+        .map(|_| {
+            let start = Instant::now();
+            std::hint::black_box(refiner.refine_batch(&Camera::REAL275, &dets, &options));
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect())
+}
+
 /// Runs `georef bench`.
 pub fn run(args: Args) -> Result<()> {
     let presets = if args.preset.is_empty() { vec![Preset::Paper, Preset::Compact] } else { args.preset.clone() };
     ensure!(args.weights.is_none() || presets.len() == 1, "--weights applies to one --preset only");
     ensure!(args.samples > 0, "--samples must be at least 1");
     ensure!(args.batch.iter().all(|&b| b > 0), "--batch sizes must be at least 1");
+    let modes = if args.cpu.is_empty() {
+        vec![CpuMode::from_env()?]
+    } else if args.cpu.iter().any(|m| m == "all") {
+        CpuMode::supported()
+    } else {
+        args.cpu.iter().map(|m| CpuMode::parse_supported(m)).collect::<Result<Vec<_>, _>>().context("--cpu")?
+    };
     let priors = Priors::load_dir(&args.priors).context("loading the category priors")?;
     let device = Device::Cpu;
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
 
     println!(
-        "{:<8} {:>5} {:>5} {:>12} {:>10} {:>10} {:>12}  (ms per detection, {} samples; cpu = all threads)",
-        "preset", "iters", "batch", "median", "min", "max", "cpu median", args.samples
+        "{:<8} {:<8} {:>5} {:>5} {:>12} {:>10} {:>10} {:>12}  (ms per detection, {} samples; cpu = all threads)",
+        "preset", "kernels", "iters", "batch", "median", "min", "max", "cpu median", args.samples
     );
     for preset in presets {
         let cfg = match preset {
             Preset::Paper => Config::paper(),
             Preset::Compact => Config::compact(),
         };
-        let model = match &args.weights {
-            Some(w) => {
-                // A config shipped beside the weights wins over the preset's widths.
-                let beside = Config::path_beside(w);
-                let cfg = if beside.exists() { Config::load(&beside)? } else { cfg.clone() };
-                GeoRef::load(&cfg, w, &device).with_context(|| format!("loading {}", w.display()))?
-            }
-            None => random_model(&cfg, &device).context("initialising a model")?,
-        };
-        let refiner = GeoRefRefiner::new(model, priors.clone(), device.clone());
-        for &iterations in &args.iterations {
-            for &batch in &args.batch {
-                let dets = detections(&priors, batch, &mut rng);
-                let options = RefineOptions { iterations, seed: 0 };
-                let failed = refiner
-                    .refine_batch(&Camera::REAL275, &dets, &options)
-                    .iter()
-                    .filter_map(|r| r.as_ref().err())
-                    .map(|e| e.reason.clone())
-                    .collect::<Vec<_>>();
-                if !failed.is_empty() {
-                    // Random weights may push an estimate out of range; the remaining
-                    // steps then run on fewer detections, so say so next to the figure.
-                    eprintln!("note: {} of {batch} detections failed ({})", failed.len(), failed[0]);
+        for &mode in &modes {
+            let mut model = match &args.weights {
+                Some(w) => {
+                    // A config shipped beside the weights wins over the preset's widths.
+                    let beside = Config::path_beside(w);
+                    let cfg = if beside.exists() { Config::load(&beside)? } else { cfg.clone() };
+                    GeoRef::load(&cfg, w, &device).with_context(|| format!("loading {}", w.display()))?
                 }
-                let mut wall_ms = Vec::with_capacity(args.samples);
-                let mut cpu_ms = Vec::with_capacity(args.samples);
-                for _ in 0..args.samples {
-                    let cpu0 = process_cpu_ns();
-                    let start = Instant::now();
-                    let out = refiner.refine_batch(&Camera::REAL275, &dets, &options);
-                    std::hint::black_box(out);
-                    wall_ms.push(start.elapsed().as_secs_f64() * 1e3 / batch as f64);
-                    if let (Some(a), Some(b)) = (cpu0, process_cpu_ns()) {
-                        cpu_ms.push(b.saturating_sub(a) as f64 * 1e-6 / batch as f64);
-                    }
-                }
-                let min = wall_ms.iter().copied().fold(f64::INFINITY, f64::min);
-                let max = wall_ms.iter().copied().fold(0.0, f64::max);
-                let cpu = if cpu_ms.len() == wall_ms.len() { format!("{:.2}", median(cpu_ms)) } else { "-".into() };
-                println!(
-                    "{:<8} {:>5} {:>5} {:>12.2} {:>10.2} {:>10.2} {:>12}",
-                    format!("{preset:?}").to_lowercase(),
-                    iterations,
-                    batch,
-                    median(wall_ms),
-                    min,
-                    max,
-                    cpu
-                );
+                None => random_model(&cfg, &device).context("initialising a model")?,
+            };
+            model.set_cpu_mode(mode)?;
+            // Every kernel mode of a preset sees the same detections.
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            bench_model(&args, preset, model, &priors, &mut rng)?;
+        }
+    }
+    Ok(())
+}
+
+/// Times one network (preset, weights, kernels) over the iteration counts and batches.
+fn bench_model(args: &Args, preset: Preset, model: GeoRef, priors: &Priors, rng: &mut ChaCha8Rng) -> Result<()> {
+    let mode = model.cpu_mode();
+    let device = Device::Cpu;
+    let refiner = GeoRefRefiner::new(model, priors.clone(), device);
+    for &iterations in &args.iterations {
+        for &batch in &args.batch {
+            let dets = detections(priors, batch, 2000, rng);
+            let options = RefineOptions { iterations, seed: 0 };
+            let failed = refiner
+                .refine_batch(&Camera::REAL275, &dets, &options)
+                .iter()
+                .filter_map(|r| r.as_ref().err())
+                .map(|e| e.reason.clone())
+                .collect::<Vec<_>>();
+            if !failed.is_empty() {
+                // Random weights may push an estimate out of range; the remaining
+                // steps then run on fewer detections, so say so next to the figure.
+                eprintln!("note: {} of {batch} detections failed ({})", failed.len(), failed[0]);
             }
+            let mut wall_ms = Vec::with_capacity(args.samples);
+            let mut cpu_ms = Vec::with_capacity(args.samples);
+            for _ in 0..args.samples {
+                let cpu0 = process_cpu_ns();
+                let start = Instant::now();
+                let out = refiner.refine_batch(&Camera::REAL275, &dets, &options);
+                std::hint::black_box(out);
+                wall_ms.push(start.elapsed().as_secs_f64() * 1e3 / batch as f64);
+                if let (Some(a), Some(b)) = (cpu0, process_cpu_ns()) {
+                    cpu_ms.push(b.saturating_sub(a) as f64 * 1e-6 / batch as f64);
+                }
+            }
+            let min = wall_ms.iter().copied().fold(f64::INFINITY, f64::min);
+            let max = wall_ms.iter().copied().fold(0.0, f64::max);
+            let cpu = if cpu_ms.len() == wall_ms.len() { format!("{:.2}", median(cpu_ms)) } else { "-".into() };
+            println!(
+                "{:<8} {:<8} {:>5} {:>5} {:>12.2} {:>10.2} {:>10.2} {:>12}",
+                format!("{preset:?}").to_lowercase(),
+                mode.name(),
+                iterations,
+                batch,
+                median(wall_ms),
+                min,
+                max,
+                cpu
+            );
         }
     }
     Ok(())

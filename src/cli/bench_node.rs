@@ -53,5 +53,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.duration, r.sustained_hz, r.loaded_p50_ms, r.loaded_p99_ms
     );
     println!("node resident memory: {} KiB at the start of the loaded phase, {} KiB at its end", r.rss_kib.0, r.rss_kib.1);
+    // The same batch through the refiner alone, after the node has exited: what the node
+    // adds is the difference of the medians.
+    let model = super::bench::median(super::bench::model_call_ms(&args.model, args.detections, args.points, args.iterations, args.frames)?);
+    println!("model alone (same batch and iterations, {} calls): p50 {model:.1} ms; the node adds {:.1} ms at p50", args.frames, r.latency_p50_ms - model);
     Ok(())
 }

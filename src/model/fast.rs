@@ -5,12 +5,13 @@
 
 use super::config::Config;
 use super::conv::Pointwise;
-use super::georef::Net;
+use super::cpu::CpuMode;
 use super::head::Head;
 use super::hs_layer::HsLayerParams;
 use super::kernels::{self, gemm, gemm_serial, Graph, Mat, MatMut};
 use super::knn;
 use super::lat::identity_flat;
+use super::net::Net;
 use candle_core::Result;
 use rayon::prelude::*;
 
@@ -35,15 +36,15 @@ impl Dense {
         })
     }
 
-    fn apply(&self, x: &[f32], rows: usize, relu: bool) -> Vec<f32> {
-        kernels::linear(x, rows, self.c_in, &self.wt, self.bias.as_deref(), self.c_out, relu)
+    fn apply(&self, cpu: CpuMode, x: &[f32], rows: usize, relu: bool) -> Vec<f32> {
+        kernels::linear(cpu, x, rows, self.c_in, &self.wt, self.bias.as_deref(), self.c_out, relu)
     }
 
     /// `max over each cloud's n rows of (x · W) + bias`, computed block by block so the
     /// (rows × out) product is never stored: (clouds × out). Blocks of all clouds run in
     /// parallel, each as one single-threaded product: fewer, larger tasks than splitting
     /// every block's product across threads.
-    fn apply_max(&self, x: &[f32], clouds: usize, n: usize) -> Vec<f32> {
+    fn apply_max(&self, cpu: CpuMode, x: &[f32], clouds: usize, n: usize) -> Vec<f32> {
         let co = self.c_out;
         let blocks_per_cloud = n.div_ceil(POOL_BLOCK);
         let partial: Vec<Vec<f32>> = (0..clouds * blocks_per_cloud)
@@ -54,7 +55,7 @@ impl Dense {
                     let (cl, r0) = (task / blocks_per_cloud, (task % blocks_per_cloud) * POOL_BLOCK);
                     let m = POOL_BLOCK.min(n - r0);
                     let xs = &x[(cl * n + r0) * self.c_in..(cl * n + r0 + m) * self.c_in];
-                    gemm_serial(MatMut::new(scratch, m, co, co as isize), Mat::rows(xs, m, self.c_in), Mat::rows(&self.wt, self.c_in, co));
+                    gemm_serial(cpu, MatMut::new(scratch, m, co, co as isize), Mat::rows(xs, m, self.c_in), Mat::rows(&self.wt, self.c_in, co));
                     let mut best = scratch[..co].to_vec();
                     for row in scratch[co..m * co].chunks(co) {
                         best.iter_mut().zip(row).for_each(|(a, &v)| *a = a.max(v));
@@ -98,19 +99,19 @@ impl OrlSte {
     }
 
     /// ReLU(ORL(f0) + STE(ste_x)) with the ORL's neighbours `g`.
-    fn apply_relu(&self, g: Graph<'_>, f0: &[f32], ste_x: &[f32]) -> Vec<f32> {
+    fn apply_relu(&self, cpu: CpuMode, g: Graph<'_>, f0: &[f32], ste_x: &[f32]) -> Vec<f32> {
         let c = self.c;
         let rows = f0.len() / c;
         let clouds = rows / g.n;
         let global = kernels::orl_global(g, f0, c);
-        let gb = kernels::linear(&global, clouds, c, &self.conv2_global, None, c, false);
+        let gb = kernels::linear(cpu, &global, clouds, c, &self.conv2_global, None, c, false);
         let mut out = f0.to_vec();
         out.par_chunks_mut(c).enumerate().for_each(|(r, o)| {
             let b = &gb[(r / g.n) * c..(r / g.n + 1) * c];
             o.iter_mut().zip(b).for_each(|(x, &bv)| *x += bv);
         });
-        gemm(MatMut::new(&mut out, rows, c, c as isize), Mat::rows(f0, rows, c), Mat::rows(&self.conv2_local, c, c), true);
-        gemm(MatMut::new(&mut out, rows, c, c as isize), Mat::rows(ste_x, rows, self.ste_in), Mat::rows(&self.ste, self.ste_in, c), true);
+        gemm(cpu, MatMut::new(&mut out, rows, c, c as isize), Mat::rows(f0, rows, c), Mat::rows(&self.conv2_local, c, c), true);
+        gemm(cpu, MatMut::new(&mut out, rows, c, c as isize), Mat::rows(ste_x, rows, self.ste_in), Mat::rows(&self.ste, self.ste_in, c), true);
         kernels::relu_inplace(&mut out);
         out
     }
@@ -146,14 +147,14 @@ impl Hs {
     }
 
     /// ReLU(HS_layer(v, f)) with the ORL neighbours `nbr_v` of `v`.
-    fn apply_relu(&self, v: &[f32], nbr_v: &[u32], f: &[f32], n: usize, k: usize, s: usize) -> Vec<f32> {
+    fn apply_relu(&self, cpu: CpuMode, v: &[f32], nbr_v: &[u32], f: &[f32], n: usize, k: usize, s: usize) -> Vec<f32> {
         let rows = f.len() / self.c_in;
         let mut nbr_f = vec![0u32; rows * k];
-        knn::knn_features(f, self.c_in, self.c_in, rows / n, n, k, &mut nbr_f);
-        let y = kernels::linear(f, rows, self.c_in, &self.weights, Some(&self.bias), (s + 1) * self.c_out, false);
+        knn::knn_features(cpu, f, self.c_in, self.c_in, rows / n, n, k, &mut nbr_f);
+        let y = kernels::linear(cpu, f, rows, self.c_in, &self.weights, Some(&self.bias), (s + 1) * self.c_out, false);
         let mut f0 = vec![0f32; rows * self.c_out];
-        kernels::hs_aggregate(Graph { v, nbr: &nbr_f, n, k }, &self.dirs, self.c_out, s, Some(&y), &mut f0);
-        self.orl.apply_relu(Graph { v, nbr: nbr_v, n, k }, &f0, f)
+        kernels::hs_aggregate(cpu, Graph { v, nbr: &nbr_f, n, k }, &self.dirs, self.c_out, s, Some(&y), &mut f0);
+        self.orl.apply_relu(cpu, Graph { v, nbr: nbr_v, n, k }, &f0, f)
     }
 }
 
@@ -194,10 +195,10 @@ impl FastHead {
     }
 
     /// The per-cloud bias of the first conv: `b0 + W_g·g_c (+ W_s·s0)` (clouds × D).
-    fn first_bias(&self, g: &[f32], size: &[f32], clouds: usize, gdim: usize, hd: usize) -> Vec<f32> {
+    fn first_bias(&self, cpu: CpuMode, g: &[f32], size: &[f32], clouds: usize, gdim: usize, hd: usize) -> Vec<f32> {
         let mut bias = vec![0f32; clouds * hd];
         bias.chunks_mut(hd).for_each(|r| r.copy_from_slice(&self.b0));
-        gemm(MatMut::new(&mut bias, clouds, hd, hd as isize), Mat::rows(g, clouds, gdim), Mat::rows(&self.w_global, gdim, hd), true);
+        gemm(cpu, MatMut::new(&mut bias, clouds, hd, hd as isize), Mat::rows(g, clouds, gdim), Mat::rows(&self.w_global, gdim, hd), true);
         if let Some(ws) = &self.w_size {
             let batch = clouds / 2;
             for (cl, row) in bias.chunks_mut(hd).enumerate() {
@@ -226,6 +227,7 @@ pub(crate) struct FastOut {
 /// The fast path's copy of every parameter, laid out for its kernels.
 pub(crate) struct FastNet {
     cfg: Config,
+    cpu: CpuMode,
     p_mat: [Dense; 6],
     hs_conv_1: Surface,
     f_mat_hs: [Hs; 2],
@@ -237,7 +239,8 @@ pub(crate) struct FastNet {
 }
 
 impl FastNet {
-    pub(crate) fn new(cfg: &Config, net: &Net) -> Result<Self> {
+    /// Copies `net`'s parameters; the kernels will run on `cpu` (checked by the caller).
+    pub(crate) fn new(cfg: &Config, net: &Net, cpu: CpuMode) -> Result<Self> {
         let fnet = &net.feat_net;
         let pm = &fnet.p_mat;
         let (dirs, ste, conv2) = fnet.hs_conv_1.fast_params()?;
@@ -246,6 +249,7 @@ impl FastNet {
         let fm = &fnet.f_mat;
         Ok(FastNet {
             cfg: cfg.clone(),
+            cpu,
             p_mat: [
                 Dense::new(&pm.convs[0])?,
                 Dense::new(&pm.convs[1])?,
@@ -275,22 +279,33 @@ impl FastNet {
         })
     }
 
+    /// The kernels' instruction set.
+    pub(crate) fn cpu(&self) -> CpuMode {
+        self.cpu
+    }
+
+    /// Switches the kernels' instruction set (checked by the caller).
+    pub(crate) fn set_cpu(&mut self, cpu: CpuMode) {
+        self.cpu = cpu;
+    }
+
     /// `v`: 2B·n × 3 stacked clouds (observed, then prior), `size`: B × 3.
     pub(crate) fn forward(&self, v: &[f32], size: &[f32], batch: usize, features: bool) -> FastOut {
         let cfg = &self.cfg;
+        let cpu = self.cpu;
         let (n, k, s) = (cfg.num_points, cfg.neighbors, cfg.supports);
         let clouds = 2 * batch;
         let rows = clouds * n;
         let d = cfg.hs_conv_1;
 
         // p_mat → M per cloud; v_t = v · M.
-        let h = self.p_mat[0].apply(v, rows, true);
-        let h = self.p_mat[1].apply(&h, rows, true);
-        let mut h = self.p_mat[2].apply_max(&h, clouds, n);
+        let h = self.p_mat[0].apply(cpu, v, rows, true);
+        let h = self.p_mat[1].apply(cpu, &h, rows, true);
+        let mut h = self.p_mat[2].apply_max(cpu, &h, clouds, n);
         kernels::relu_inplace(&mut h);
-        let h = self.p_mat[3].apply(&h, clouds, true);
-        let h = self.p_mat[4].apply(&h, clouds, true);
-        let mut m = self.p_mat[5].apply(&h, clouds, false);
+        let h = self.p_mat[3].apply(cpu, &h, clouds, true);
+        let h = self.p_mat[4].apply(cpu, &h, clouds, true);
+        let mut m = self.p_mat[5].apply(cpu, &h, clouds, false);
         let eye3 = identity_flat(3).expect("a 3x3 identity");
         m.chunks_mut(9).for_each(|mc| mc.iter_mut().zip(&eye3).for_each(|(a, &e)| *a += e));
         let mut v_t = vec![0f32; rows * 3];
@@ -304,35 +319,35 @@ impl FastNet {
 
         // hs_conv_1 on v_t.
         let mut nbr_t = vec![0u32; rows * k];
-        knn::knn_points(&v_t, clouds, n, k, &mut nbr_t);
+        knn::knn_points(cpu, &v_t, clouds, n, k, &mut nbr_t);
         let gt = Graph { v: &v_t, nbr: &nbr_t, n, k };
         let mut f0 = vec![0f32; rows * self.hs_conv_1.kernels];
-        kernels::hs_aggregate(gt, &self.hs_conv_1.dirs, self.hs_conv_1.kernels, s, None, &mut f0);
-        let f = self.hs_conv_1.orl.apply_relu(gt, &f0, &v_t);
+        kernels::hs_aggregate(cpu, gt, &self.hs_conv_1.dirs, self.hs_conv_1.kernels, s, None, &mut f0);
+        let f = self.hs_conv_1.orl.apply_relu(cpu, gt, &f0, &v_t);
 
         // f_mat → M_r, M_ts per cloud.
         let mut nbr_v = vec![0u32; rows * k];
-        knn::knn_points(v, clouds, n, k, &mut nbr_v);
-        let x = self.f_mat_hs[0].apply_relu(v, &nbr_v, &f, n, k, s);
-        let x = self.f_mat_hs[1].apply_relu(v, &nbr_v, &x, n, k, s);
-        let mut x = self.f_mat[0].apply_max(&x, clouds, n);
+        knn::knn_points(cpu, v, clouds, n, k, &mut nbr_v);
+        let x = self.f_mat_hs[0].apply_relu(cpu, v, &nbr_v, &f, n, k, s);
+        let x = self.f_mat_hs[1].apply_relu(cpu, v, &nbr_v, &x, n, k, s);
+        let mut x = self.f_mat[0].apply_max(cpu, &x, clouds, n);
         kernels::relu_inplace(&mut x);
-        let x = self.f_mat[1].apply(&x, clouds, true);
-        let hh = self.f_mat[2].apply(&x, clouds, true);
+        let x = self.f_mat[1].apply(cpu, &x, clouds, true);
+        let hh = self.f_mat[2].apply(cpu, &x, clouds, true);
         let eye = identity_flat(d).expect("an identity");
         let plus_eye = |mut t: Vec<f32>| {
             t.chunks_mut(d * d).for_each(|mc| mc.iter_mut().zip(&eye).for_each(|(a, &e)| *a += e));
             t
         };
-        let m_r = plus_eye(self.f_mat[3].apply(&hh, clouds, false));
-        let m_ts = plus_eye(self.f_mat[4].apply(&hh, clouds, false));
+        let m_r = plus_eye(self.f_mat[3].apply(cpu, &hh, clouds, false));
+        let m_ts = plus_eye(self.f_mat[4].apply(cpu, &hh, clouds, false));
 
         // f_ts = f·M_ts, f_r = f_ts·M_r, then the observed clouds take the prior's matrices.
         let per_cloud = |x: &[f32], mats: &[f32], pick: &dyn Fn(usize) -> usize| -> Vec<f32> {
             let mut out = vec![0f32; rows * d];
             for (cl, o) in out.chunks_mut(n * d).enumerate() {
                 let mc = pick(cl);
-                gemm(MatMut::new(o, n, d, d as isize), Mat::rows(&x[cl * n * d..(cl + 1) * n * d], n, d), Mat::rows(&mats[mc * d * d..(mc + 1) * d * d], d, d), false);
+                gemm(cpu, MatMut::new(o, n, d, d as isize), Mat::rows(&x[cl * n * d..(cl + 1) * n * d], n, d), Mat::rows(&mats[mc * d * d..(mc + 1) * d * d], d, d), false);
             }
             out
         };
@@ -345,7 +360,7 @@ impl FastNet {
             y[obs..].copy_from_slice(&x[obs..]);
             for cl in 0..batch {
                 let mc = batch + cl;
-                gemm(MatMut::new(&mut y[cl * n * d..(cl + 1) * n * d], n, d, d as isize), Mat::rows(&x[cl * n * d..(cl + 1) * n * d], n, d), Mat::rows(&mats[mc * d * d..(mc + 1) * d * d], d, d), false);
+                gemm(cpu, MatMut::new(&mut y[cl * n * d..(cl + 1) * n * d], n, d, d as isize), Mat::rows(&x[cl * n * d..(cl + 1) * n * d], n, d), Mat::rows(&mats[mc * d * d..(mc + 1) * d * d], d, d), false);
             }
             y
         };
@@ -354,9 +369,9 @@ impl FastNet {
 
         // hs_conv_2, conv3, conv4 → g.
         let u: Vec<f32> = f_r.iter().zip(&f_ts).map(|(a, b)| a + b).collect();
-        let x = self.hs_conv_2.apply_relu(v, &nbr_v, &u, n, k, s);
-        let x = self.conv3.apply(&x, rows, true);
-        let g = self.conv4.apply_max(&x, clouds, n);
+        let x = self.hs_conv_2.apply_relu(cpu, v, &nbr_v, &u, n, k, s);
+        let x = self.conv3.apply(cpu, &x, rows, true);
+        let g = self.conv4.apply_max(cpu, &x, clouds, n);
 
         let feats = features.then(|| {
             let dense = |f: &[f32]| -> Vec<f32> {
@@ -397,17 +412,18 @@ impl FastNet {
         let clouds = 2 * batch;
         let rows = clouds * n;
         // Biases are not added to the rows: GroupNorm takes them into account.
-        let bias0 = h.first_bias(g, size, clouds, cfg.conv4, hd);
+        let cpu = self.cpu;
+        let bias0 = h.first_bias(cpu, g, size, clouds, cfg.conv4, hd);
         let mut y0 = vec![0f32; rows * hd];
-        gemm_serial(MatMut::new(&mut y0, rows, hd, hd as isize), Mat::rows(f, rows, d), Mat::rows(&h.w_point, d, hd));
+        gemm_serial(cpu, MatMut::new(&mut y0, rows, hd, hd as isize), Mat::rows(f, rows, d), Mat::rows(&h.w_point, d, hd));
         let (gw, gb) = &h.gn[0];
-        kernels::group_norm_gelu(&mut y0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &bias0);
+        kernels::group_norm_gelu(cpu, &mut y0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &bias0);
         let mut y1 = vec![0f32; rows * hd];
-        gemm_serial(MatMut::new(&mut y1, rows, hd, hd as isize), Mat::rows(&y0, rows, hd), Mat::rows(&h.conv3.wt, hd, hd));
+        gemm_serial(cpu, MatMut::new(&mut y1, rows, hd, hd as isize), Mat::rows(&y0, rows, hd), Mat::rows(&h.conv3.wt, hd, hd));
         let b3 = h.conv3.bias.as_deref().expect("head convs have a bias");
         let b3_per_cloud: Vec<f32> = b3.iter().copied().cycle().take(clouds * hd).collect();
         let (gw, gb) = &h.gn[1];
-        kernels::group_norm_gelu(&mut y1, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &b3_per_cloud);
+        kernels::group_norm_gelu(cpu, &mut y1, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &b3_per_cloud);
         let mut out = vec![0f32; batch * 3];
         let wsum: f64 = h.conv_p_w.iter().map(|&w| w as f64).sum();
         for bi in 0..batch {

@@ -1,9 +1,9 @@
 //! The whole network: `feat_net`, `rot_head`, `ts_head`, with its two forward paths.
 
 use super::config::Config;
+use super::cpu::{CpuMode, CpuModeError};
 use super::fast::FastNet;
-use super::feat_net::FeatNet;
-use super::head::Head;
+use super::net::Net;
 use super::weights;
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -32,29 +32,6 @@ pub struct DenseFeatures {
     pub kps_feat_r: Tensor,
     /// Prior cloud, translation/size branch (`kps_feat_ts`).
     pub kps_feat_ts: Tensor,
-}
-
-/// The differentiable network: candle modules named as the release's state dict.
-#[derive(Debug, Clone)]
-pub(crate) struct Net {
-    pub(crate) feat_net: FeatNet,
-    /// `rot_head.rot_head_x`, `rot_head.rot_head_y`, `ts_head.head_t`, `ts_head.head_s`.
-    pub(crate) heads: [Head; 4],
-}
-
-impl Net {
-    fn new(vb: VarBuilder, cfg: &Config) -> Result<Self> {
-        let c = cfg.head_in();
-        Ok(Net {
-            feat_net: FeatNet::new(vb.pp("feat_net"), cfg)?,
-            heads: [
-                Head::new(vb.pp("rot_head").pp("rot_head_x"), cfg, c)?,
-                Head::new(vb.pp("rot_head").pp("rot_head_y"), cfg, c)?,
-                Head::new(vb.pp("ts_head").pp("head_t"), cfg, c)?,
-                Head::new(vb.pp("ts_head").pp("head_s"), cfg, c + 3)?,
-            ],
-        })
-    }
 }
 
 /// Checks the shapes of a step's inputs: (B, N, 3), (B, N, 3), (B, 3) with N = num_points.
@@ -92,8 +69,9 @@ impl GeoRef {
     /// Builds the network on `vb` (any VarBuilder holding the release's names).
     pub fn from_var_builder(cfg: &Config, vb: VarBuilder) -> Result<GeoRef> {
         cfg.validate().map_err(candle_core::Error::wrap)?;
+        let cpu = CpuMode::from_env().map_err(candle_core::Error::wrap)?;
         let net = Net::new(vb, cfg)?;
-        let fast = FastNet::new(cfg, &net)?;
+        let fast = FastNet::new(cfg, &net, cpu)?;
         Ok(GeoRef { cfg: cfg.clone(), net, fast })
     }
 
@@ -106,7 +84,19 @@ impl GeoRef {
 
     /// Copies the current parameter values into the fast inference path.
     pub fn sync_fast(&mut self) -> Result<()> {
-        self.fast = FastNet::new(&self.cfg, &self.net)?;
+        self.fast = FastNet::new(&self.cfg, &self.net, self.fast.cpu())?;
+        Ok(())
+    }
+
+    /// The instruction set [`GeoRef::forward`] runs on: [`CpuMode::from_env`] at
+    /// construction.
+    pub fn cpu_mode(&self) -> CpuMode {
+        self.fast.cpu()
+    }
+
+    /// Forces the instruction set of [`GeoRef::forward`]; fails if the CPU lacks it.
+    pub fn set_cpu_mode(&mut self, mode: CpuMode) -> std::result::Result<(), CpuModeError> {
+        self.fast.set_cpu(mode.checked()?);
         Ok(())
     }
 

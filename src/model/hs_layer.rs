@@ -2,6 +2,7 @@
 //! their outlier-robust global feature (ORL), as differentiable candle modules.
 
 use super::conv::Pointwise;
+use super::cpu::CpuMode;
 use super::hs_op::HsGraph;
 use super::knn;
 use candle_core::{DType, Device, Module, Result, Tensor};
@@ -31,7 +32,7 @@ impl Neighbours {
         let (clouds, n, _) = v.dims3()?;
         let data = v.flatten_all()?.to_vec1::<f32>()?;
         let mut local = vec![0u32; clouds * n * k];
-        knn::knn_points(&data, clouds, n, k, &mut local);
+        knn::knn_points(CpuMode::default(), &data, clouds, n, k, &mut local);
         Self::from_local(local, n, k, v.device())
     }
 
@@ -40,7 +41,7 @@ impl Neighbours {
         let (clouds, n, d) = f.dims3()?;
         let data = f.flatten_all()?.to_vec1::<f32>()?;
         let mut local = vec![0u32; clouds * n * k];
-        knn::knn_features(&data, d, d, clouds, n, k, &mut local);
+        knn::knn_features(CpuMode::default(), &data, d, d, clouds, n, k, &mut local);
         Self::from_local(local, n, k, f.device())
     }
 

@@ -9,6 +9,7 @@
 //! The vertices carry no gradient: in GeoReF they are the observed and prior points
 //! focalized by an estimate that is detached between refinement steps.
 
+use super::cpu::CpuMode;
 use super::kernels::{self, Graph};
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
@@ -91,7 +92,7 @@ impl CustomOp2 for HsAggregate {
         }
         check_dirs(dl, c, s)?;
         let mut out = vec![0f32; rows * c];
-        kernels::hs_aggregate(self.graph.graph(), f32_slice(ds, dl, "directions")?, c, s, Some(f32_slice(ys, yl, "features")?), &mut out);
+        kernels::hs_aggregate(CpuMode::default(), self.graph.graph(), f32_slice(ds, dl, "directions")?, c, s, Some(f32_slice(ys, yl, "features")?), &mut out);
         Ok((CpuStorage::F32(out), Shape::from((rows, c))))
     }
 
@@ -120,7 +121,7 @@ impl CustomOp1 for HsSurfaceAggregate {
         let (rows, c, s) = (self.graph.rows(), self.c, self.s);
         check_dirs(dl, c, s)?;
         let mut out = vec![0f32; rows * c];
-        kernels::hs_aggregate(self.graph.graph(), f32_slice(ds, dl, "directions")?, c, s, None, &mut out);
+        kernels::hs_aggregate(CpuMode::default(), self.graph.graph(), f32_slice(ds, dl, "directions")?, c, s, None, &mut out);
         Ok((CpuStorage::F32(out), Shape::from((rows, c))))
     }
 

@@ -1,10 +1,11 @@
 //! Fused CPU kernels of the fast inference path, on row-major f32 buffers
 //! (rows = points of all clouds stacked, columns = channels).
 //!
-//! The hot loops are written once and compiled three times: for the baseline target and,
-//! picked at run time, with AVX2 + FMA or AVX-512 (FMA rounds slightly differently from
-//! the baseline build, well below the network's f32 noise).
+//! The hot loops are written once and compiled three times: for the baseline target and
+//! with AVX2 + FMA or AVX-512; every kernel takes the [`CpuMode`] to run (FMA rounds
+//! slightly differently from the baseline build, well below the network's f32 noise).
 
+use super::cpu::CpuMode;
 use rayon::prelude::*;
 
 /// A read-only strided matrix view.
@@ -54,16 +55,16 @@ impl<'a> MatMut<'a> {
 }
 
 /// `dst = a · b`, or `dst += a · b` when `accumulate`; multi-threaded for large products.
-pub fn gemm(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
+pub fn gemm(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
     let par = if dst.rows * dst.cols * a.cols >= 1 << 18 {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
     };
-    gemm_with(dst, a, b, accumulate, par)
+    gemm_with(cpu, dst, a, b, accumulate, par)
 }
 
-fn gemm_with(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: gemm::Parallelism) {
+fn gemm_with(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: gemm::Parallelism) {
     assert!(a.rows == dst.rows && b.cols == dst.cols && a.cols == b.rows, "gemm shape mismatch");
     let (m, n, k) = (dst.rows, dst.cols, a.cols);
     if m == 0 || n == 0 {
@@ -77,45 +78,138 @@ fn gemm_with(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool, par: gem
         }
         return;
     }
+    let p = RawGemm {
+        m,
+        n,
+        k,
+        dst: dst.data.as_mut_ptr(),
+        dst_cs: 1,
+        dst_rs: dst.rs,
+        read_dst: accumulate,
+        lhs: a.data.as_ptr(),
+        lhs_cs: a.cs,
+        lhs_rs: a.rs,
+        rhs: b.data.as_ptr(),
+        rhs_cs: b.cs,
+        rhs_rs: b.rs,
+    };
     // SAFETY: the views' constructors checked that every addressed element lies inside its
-    // buffer, `dst` is borrowed mutably and cannot alias `a` or `b`.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.data.as_mut_ptr(),
-            1,
-            dst.rs,
-            accumulate,
-            a.data.as_ptr(),
-            a.cs,
-            a.rs,
-            b.data.as_ptr(),
-            b.cs,
-            b.rs,
+    // buffer, `dst` is borrowed mutably and cannot alias `a` or `b`, every stride is
+    // non-negative, and `cpu` was checked against the CPU when it was chosen.
+    unsafe { p.run(cpu, par) }
+}
+
+/// One product in gemm's raw form (element strides, `dst` column stride first).
+struct RawGemm {
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_cs: isize,
+    dst_rs: isize,
+    read_dst: bool,
+    lhs: *const f32,
+    lhs_cs: isize,
+    lhs_rs: isize,
+    rhs: *const f32,
+    rhs_cs: isize,
+    rhs_rs: isize,
+}
+
+/// `gemm::gemm` with its run-time choice of micro-kernels replaced by `$ukr` on `$simd`
+/// with `$lanes` lanes: the same call `gemm-f32` makes for that level, which the crate
+/// only ever picks by CPU detection.
+macro_rules! gemm_at_level {
+    ($p:expr, $par:expr, $simd:ty, $ukr:path, $lanes:expr) => {{
+        use gemm_common::simd::MixedSimd;
+        use $ukr as ukr;
+        let p = $p;
+        gemm_common::gemm::gemm_basic_generic::<_, f32, $lanes, { ukr::MR_DIV_N * $lanes }, { ukr::NR }, { ukr::MR_DIV_N }, { ukr::H_M }, { ukr::H_N }>(
+            <$simd as MixedSimd<f32, f32, f32, f32>>::try_new().expect("the CPU mode was checked"),
+            p.m,
+            p.n,
+            p.k,
+            p.dst,
+            p.dst_cs,
+            p.dst_rs,
+            p.read_dst,
+            p.lhs,
+            p.lhs_cs,
+            p.lhs_rs,
+            p.rhs,
+            p.rhs_cs,
+            p.rhs_rs,
             1.0,
             1.0,
             false,
             false,
             false,
-            par,
-        );
+            |a, b, c| a * b + c,
+            &ukr::UKR,
+            &ukr::H_UKR,
+            false,
+            $par,
+        )
+    }};
+}
+
+impl RawGemm {
+    /// `dst = (read_dst ? dst : 0) + lhs · rhs` with `cpu`'s micro-kernels.
+    ///
+    /// # Safety
+    /// The pointers and strides must address valid, non-aliasing (but for `lhs`/`rhs`)
+    /// buffers, strides non-negative, and the CPU must support `cpu`.
+    unsafe fn run(self, cpu: CpuMode, par: gemm::Parallelism) {
+        if cpu == CpuMode::best() {
+            // gemm's own dispatch picks this very level: keep its entry point.
+            return gemm::gemm(
+                self.m, self.n, self.k, self.dst, self.dst_cs, self.dst_rs, self.read_dst, self.lhs, self.lhs_cs, self.lhs_rs, self.rhs,
+                self.rhs_cs, self.rhs_rs, 1.0, 1.0, false, false, false, par,
+            );
+        }
+        // gemm::gemm's first step: its micro-kernels want a column-major destination, so a
+        // row-major product is computed as its transpose.
+        let p = if self.dst_cs.abs() < self.dst_rs.abs() {
+            RawGemm {
+                m: self.n,
+                n: self.m,
+                k: self.k,
+                dst: self.dst,
+                dst_cs: self.dst_rs,
+                dst_rs: self.dst_cs,
+                read_dst: self.read_dst,
+                lhs: self.rhs,
+                lhs_cs: self.rhs_rs,
+                lhs_rs: self.rhs_cs,
+                rhs: self.lhs,
+                rhs_cs: self.lhs_rs,
+                rhs_rs: self.lhs_cs,
+            }
+        } else {
+            self
+        };
+        match cpu {
+            #[cfg(target_arch = "x86_64")]
+            CpuMode::Avx512 => gemm_at_level!(p, par, gemm_common::simd::V4, gemm_f32::microkernel::avx512f::f32, 16),
+            #[cfg(target_arch = "x86_64")]
+            CpuMode::Avx2 => gemm_at_level!(p, par, gemm_common::simd::V3, gemm_f32::microkernel::fma::f32, 8),
+            _ => gemm_at_level!(p, par, gemm_common::simd::Scalar, gemm_f32::microkernel::scalar::f32, 1),
+        }
     }
 }
 
 /// `dst = a · b` on the calling thread, for callers that already run in parallel.
-pub fn gemm_serial(dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>) {
-    gemm_with(dst, a, b, false, gemm::Parallelism::None)
+pub fn gemm_serial(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>) {
+    gemm_with(cpu, dst, a, b, false, gemm::Parallelism::None)
 }
 
 /// `y = x · wt + bias` for row-major `x` (rows × k) and `wt` (k × n), optionally ReLU.
-pub fn linear(x: &[f32], rows: usize, k: usize, wt: &[f32], bias: Option<&[f32]>, n: usize, relu: bool) -> Vec<f32> {
+pub fn linear(cpu: CpuMode, x: &[f32], rows: usize, k: usize, wt: &[f32], bias: Option<&[f32]>, n: usize, relu: bool) -> Vec<f32> {
     let mut y = vec![0f32; rows * n];
     if let Some(b) = bias {
         y.par_chunks_mut(n).for_each(|r| r.copy_from_slice(b));
     }
-    gemm(MatMut::new(&mut y, rows, n, n as isize), Mat::rows(x, rows, k), Mat::rows(wt, k, n), bias.is_some());
+    gemm(cpu, MatMut::new(&mut y, rows, n, n as isize), Mat::rows(x, rows, k), Mat::rows(wt, k, n), bias.is_some());
     if relu {
         relu_inplace(&mut y);
     }
@@ -146,34 +240,30 @@ pub struct Graph<'a> {
 /// `out[i, c] = centre[i, c] + mean_s max_j relu(d_ij · dir[:, s·C + c]) · sup[j, s·C + c]`,
 /// with `d_ij` the unit direction to neighbour j. `y` holds `[centre | support]`
 /// ((S+1)·C columns); `None` is the surface layer (no centre, support ≡ 1).
-pub fn hs_aggregate(g: Graph<'_>, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, out: &mut [f32]) {
+pub fn hs_aggregate(cpu: CpuMode, g: Graph<'_>, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, out: &mut [f32]) {
     let sc = s * c;
     assert!(dirs.len() == 3 * sc && out.len() * 3 == g.v.len() * c && g.nbr.len() * c == out.len() * g.k);
     out.par_chunks_mut(c * 16).enumerate().for_each(|(blk, o)| {
         let mut acc = vec![0f32; sc];
         for (r, orow) in o.chunks_mut(c).enumerate() {
             let i = blk * 16 + r;
-            hs_row(g, i, dirs, c, s, y, &mut acc, orow);
+            hs_row(cpu, g, i, dirs, c, s, y, &mut acc, orow);
         }
     });
 }
 
 #[inline]
 #[allow(clippy::too_many_arguments)]
-fn hs_row(g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F (which includes FMA), checked just above.
-        unsafe { hs_row_avx512(g, i, dirs, c, s, y, acc, out) };
-        return;
+fn hs_row(cpu: CpuMode, g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize, y: Option<&[f32]>, acc: &mut [f32], out: &mut [f32]) {
+    match cpu {
+        // SAFETY: a mode is only ever chosen after checking the CPU supports it.
+        #[cfg(target_arch = "x86_64")]
+        CpuMode::Avx512 => unsafe { hs_row_avx512(g, i, dirs, c, s, y, acc, out) },
+        // SAFETY: as above, AVX2 and FMA.
+        #[cfg(target_arch = "x86_64")]
+        CpuMode::Avx2 => unsafe { hs_row_avx2(g, i, dirs, c, s, y, acc, out) },
+        _ => hs_row_generic::<false>(g, i, dirs, c, s, y, acc, out),
     }
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
-        unsafe { hs_row_avx2(g, i, dirs, c, s, y, acc, out) };
-        return;
-    }
-    hs_row_generic::<false>(g, i, dirs, c, s, y, acc, out);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -281,7 +371,7 @@ pub fn orl_global(g: Graph<'_>, f0: &[f32], c: usize) -> Vec<f32> {
 /// take into account, so the caller need not add it to every row first. Rows are
 /// grouped by cloud: detection b owns clouds b and `batch + b`, `n` rows each.
 #[allow(clippy::too_many_arguments)]
-pub fn group_norm_gelu(x: &mut [f32], d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize, bias: &[f32]) {
+pub fn group_norm_gelu(cpu: CpuMode, x: &mut [f32], d: usize, groups: usize, gamma: &[f32], beta: &[f32], eps: f64, batch: usize, n: usize, bias: &[f32]) {
     let clouds = 2 * batch;
     assert!(bias.len() == clouds * d && x.len() == clouds * n * d);
     let cg = d / groups;
@@ -334,26 +424,22 @@ pub fn group_norm_gelu(x: &mut [f32], d: usize, groups: usize, gamma: &[f32], be
     x.par_chunks_mut(d * ROWS).enumerate().for_each(|(blk, rows)| {
         for (r, row) in rows.chunks_mut(d).enumerate() {
             let cl = (blk * ROWS + r) / n;
-            gelu_affine_row(row, &affine[cl * d..(cl + 1) * d]);
+            gelu_affine_row(cpu, row, &affine[cl * d..(cl + 1) * d]);
         }
     });
 }
 
 #[inline]
-fn gelu_affine_row(row: &mut [f32], affine: &[(f32, f32)]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F (which includes FMA), checked just above.
-        unsafe { gelu_affine_row_avx512(row, affine) };
-        return;
+fn gelu_affine_row(cpu: CpuMode, row: &mut [f32], affine: &[(f32, f32)]) {
+    match cpu {
+        // SAFETY: a mode is only ever chosen after checking the CPU supports it.
+        #[cfg(target_arch = "x86_64")]
+        CpuMode::Avx512 => unsafe { gelu_affine_row_avx512(row, affine) },
+        // SAFETY: as above, AVX2 and FMA.
+        #[cfg(target_arch = "x86_64")]
+        CpuMode::Avx2 => unsafe { gelu_affine_row_avx2(row, affine) },
+        _ => gelu_affine_row_generic::<false>(row, affine),
     }
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX2 and FMA, checked just above.
-        unsafe { gelu_affine_row_avx2(row, affine) };
-        return;
-    }
-    gelu_affine_row_generic::<false>(row, affine)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -428,12 +514,44 @@ mod tests {
         assert!(worst_exp < 1e-6, "exp error {worst_exp}");
     }
 
+    /// Each mode computes a product within f32 noise of f64, and the forced modes really
+    /// run other micro-kernels: their roundings differ from the best mode's somewhere.
+    #[test]
+    fn every_mode_runs_its_own_gemm() {
+        let (m, k, n) = (70, 45, 33);
+        let mut state = 7u64;
+        let mut next = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+        };
+        // `a` is read through a transposed view of a (k × m) buffer.
+        let at: Vec<f32> = (0..k * m).map(|_| next()).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| next()).collect();
+        let want: Vec<f64> = (0..m * n)
+            .map(|e| (0..k).map(|t| at[t * m + e / n] as f64 * b[t * n + e % n] as f64).sum())
+            .collect();
+        let mut results = Vec::new();
+        for cpu in CpuMode::supported() {
+            let mut c = vec![0f32; m * n];
+            gemm(cpu, MatMut::new(&mut c, m, n, n as isize), Mat::new(&at, m, k, 1, m as isize), Mat::rows(&b, k, n), false);
+            let err = c.iter().zip(&want).map(|(&g, &w)| (g as f64 - w).abs()).fold(0.0, f64::max);
+            assert!(err < 1e-5, "{cpu}: {err}");
+            results.push(c);
+        }
+        assert!(results.len() >= 2 || CpuMode::best() == CpuMode::Portable);
+        for r in &results[1..] {
+            assert_ne!(r, &results[0], "a forced mode gave bit-identical results: was it forced?");
+        }
+    }
+
     #[test]
     fn gemm_accumulates_and_transposes() {
         let a = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0]; // 2 x 3
-        let mut c = vec![1.0f32; 4];
         // a · aᵀ via a transposed view, added to ones.
-        gemm(MatMut::new(&mut c, 2, 2, 2), Mat::rows(&a, 2, 3), Mat::new(&a, 3, 2, 1, 3), true);
-        assert_eq!(c, vec![15.0, 33.0, 33.0, 78.0]);
+        for cpu in CpuMode::supported() {
+            let mut c = vec![1.0f32; 4];
+            gemm(cpu, MatMut::new(&mut c, 2, 2, 2), Mat::rows(&a, 2, 3), Mat::new(&a, 3, 2, 1, 3), true);
+            assert_eq!(c, vec![15.0, 33.0, 33.0, 78.0], "{cpu}");
+        }
     }
 }

@@ -6,6 +6,7 @@
 //! point's features equal the point's own). Both the differentiable and the fast path use
 //! these functions, so they always agree on neighbours given equal inputs.
 
+use super::cpu::CpuMode;
 use super::kernels::{gemm, Mat, MatMut};
 use rayon::prelude::*;
 
@@ -50,8 +51,8 @@ const ROWS_PER_TASK: usize = 16;
 
 /// For every point of one cloud (`x`: n × 3, row-major), the indices of its `k` nearest
 /// other points by squared Euclidean distance, into `out` (n × k).
-pub fn knn_points_cloud(x: &[f32], k: usize, out: &mut [u32]) {
-    knn_points(x, 1, x.len() / 3, k, out)
+pub fn knn_points_cloud(cpu: CpuMode, x: &[f32], k: usize, out: &mut [u32]) {
+    knn_points(cpu, x, 1, x.len() / 3, k, out)
 }
 
 /// The `out.len()` smallest entries of `dist` other than `dist[skip]`, ascending, ties to
@@ -59,20 +60,16 @@ pub fn knn_points_cloud(x: &[f32], k: usize, out: &mut [u32]) {
 ///
 /// Once `k` candidates are held, almost every entry is farther than the k-th: the scan
 /// tests blocks of entries against that bound at once and visits only the ones that pass.
-fn select_k(dist: &[f32], skip: usize, out: &mut [u32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F, checked just above.
-        unsafe { select_k_avx512(dist, skip, out) };
-        return;
+fn select_k(cpu: CpuMode, dist: &[f32], skip: usize, out: &mut [u32]) {
+    match cpu {
+        // SAFETY: a mode is only ever chosen after checking the CPU supports it.
+        #[cfg(target_arch = "x86_64")]
+        CpuMode::Avx512 => unsafe { select_k_avx512(dist, skip, out) },
+        // SAFETY: as above.
+        #[cfg(target_arch = "x86_64")]
+        CpuMode::Avx2 => unsafe { select_k_avx2(dist, skip, out) },
+        _ => select_k_generic(dist, skip, out),
     }
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        unsafe { select_k_avx2(dist, skip, out) };
-        return;
-    }
-    select_k_generic(dist, skip, out)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -127,7 +124,7 @@ fn select_k_generic(dist: &[f32], skip: usize, out: &mut [u32]) {
 
 /// Like [`knn_points_cloud`] for `clouds` consecutive clouds of `n` points each; the
 /// indices are local to each cloud.
-pub fn knn_points(x: &[f32], clouds: usize, n: usize, k: usize, out: &mut [u32]) {
+pub fn knn_points(cpu: CpuMode, x: &[f32], clouds: usize, n: usize, k: usize, out: &mut [u32]) {
     debug_assert!(k < n && out.len() == clouds * n * k && x.len() == clouds * n * 3);
     // Coordinates split by axis so that a row's distances vectorise.
     let axis = |a: usize| -> Vec<f32> { (0..clouds * n).map(|j| x[3 * j + a]).collect() };
@@ -143,7 +140,7 @@ pub fn knn_points(x: &[f32], clouds: usize, n: usize, k: usize, out: &mut [u32])
                 let (dx, dy, dz) = (px - xi, py - yi, pz - zi);
                 *d = dx * dx + dy * dy + dz * dz;
             }
-            select_k(&row_dist, i - base, row);
+            select_k(cpu, &row_dist, i - base, row);
         }
     });
 }
@@ -159,7 +156,7 @@ const RERANK: usize = 4;
 /// formula (from one gemm per cloud) runs on mean-centred features, which shrinks that
 /// error, and the best `k + 4` candidates are re-ranked by the exact `Σ (a − b)²`: the
 /// result is the true neighbour set unless two distances agree to about 1e-7.
-pub fn knn_features(x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: usize, out: &mut [u32]) {
+pub fn knn_features(cpu: CpuMode, x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: usize, out: &mut [u32]) {
     let kc = (k + RERANK).min(n - 1);
     // Clouds in parallel as well as rows: at batch 1 there are only two clouds, and one
     // cloud's gram product is too small to keep both cores busy on its own.
@@ -178,7 +175,7 @@ pub fn knn_features(x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: 
             sq[i] = row.iter().map(|v| v * v).sum();
         }
         let mut gram = vec![0f32; n * n];
-        gemm(MatMut::new(&mut gram, n, n, n as isize), Mat::rows(&xc, n, d), Mat::new(&xc, d, n, 1, d as isize), false);
+        gemm(cpu, MatMut::new(&mut gram, n, n, n as isize), Mat::rows(&xc, n, d), Mat::new(&xc, d, n, 1, d as isize), false);
         let (gram, sq, xc) = (&gram, &sq, &xc);
         out_c.par_chunks_mut(k * ROWS_PER_TASK).enumerate().for_each(|(blk, rows)| {
             let mut row_dist = vec![0f32; n];
@@ -186,7 +183,7 @@ pub fn knn_features(x: &[f32], ld: usize, d: usize, clouds: usize, n: usize, k: 
                 let i = blk * ROWS_PER_TASK + r;
                 row_dist.iter_mut().zip(&gram[i * n..(i + 1) * n]).zip(sq.iter()).for_each(|((o, &g), &sj)| *o = sq[i] + sj - 2.0 * g);
                 let mut idx = [0u32; 64 + RERANK];
-                select_k(&row_dist, i, &mut idx[..kc]);
+                select_k(cpu, &row_dist, i, &mut idx[..kc]);
                 let a = &xc[i * d..(i + 1) * d];
                 let mut exact = [(0f64, 0u32); 64 + RERANK];
                 let exact = &mut exact[..kc];
@@ -226,25 +223,29 @@ mod tests {
         // Points on a line at 0, 1, 3, 6, 10: neighbours of 3 are 1 (d=2), 6 (3), 0 (3 → tie, lower index 0 first).
         let xs = [0.0f32, 1.0, 3.0, 6.0, 10.0];
         let pts: Vec<f32> = xs.iter().flat_map(|&x| [x, 0.0, 0.0]).collect();
-        let mut out = vec![0u32; 5 * 3];
-        knn_points(&pts, 1, 5, 3, &mut out);
-        assert_eq!(&out[6..9], &[1, 0, 3]);
-        for i in 0..5 {
-            assert!(!out[i * 3..i * 3 + 3].contains(&(i as u32)));
+        for cpu in CpuMode::supported() {
+            let mut out = vec![0u32; 5 * 3];
+            knn_points(cpu, &pts, 1, 5, 3, &mut out);
+            assert_eq!(&out[6..9], &[1, 0, 3]);
+            for i in 0..5 {
+                assert!(!out[i * 3..i * 3 + 3].contains(&(i as u32)));
+            }
+            let mut feat_out = vec![0u32; 5 * 3];
+            knn_features(cpu, &pts, 3, 3, 1, 5, 3, &mut feat_out);
+            assert_eq!(out, feat_out, "{cpu}");
         }
-        let mut feat_out = vec![0u32; 5 * 3];
-        knn_features(&pts, 3, 3, 1, 5, 3, &mut feat_out);
-        assert_eq!(out, feat_out);
     }
 
     #[test]
     fn duplicates_and_nan_keep_valid_indices() {
         let pts = vec![1.0f32, 2.0, 3.0, 1.0, 2.0, 3.0, f32::NAN, 0.0, 0.0, 5.0, 5.0, 5.0];
-        let mut out = vec![0u32; 4 * 2];
-        knn_points(&pts, 1, 4, 2, &mut out);
-        assert_eq!(out[0], 1);
-        assert_eq!(out[2], 0);
-        assert!(out.iter().all(|&j| j < 4));
+        for cpu in CpuMode::supported() {
+            let mut out = vec![0u32; 4 * 2];
+            knn_points(cpu, &pts, 1, 4, 2, &mut out);
+            assert_eq!(out[0], 1);
+            assert_eq!(out[2], 0);
+            assert!(out.iter().all(|&j| j < 4));
+        }
     }
 
     #[test]
@@ -270,10 +271,12 @@ mod tests {
                 .map(|j| (if dist[j].is_nan() { f32::INFINITY } else { dist[j] }, j as u32))
                 .collect();
             want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            let mut got = vec![0u32; k];
-            select_k(&dist, skip, &mut got);
             let want: Vec<u32> = want[..k].iter().map(|p| p.1).collect();
-            assert_eq!(got, want, "case {case}: len {len}, k {k}, skip {skip}");
+            for cpu in CpuMode::supported() {
+                let mut got = vec![0u32; k];
+                select_k(cpu, &dist, skip, &mut got);
+                assert_eq!(got, want, "case {case} ({cpu}): len {len}, k {k}, skip {skip}");
+            }
         }
     }
 }

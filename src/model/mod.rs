@@ -7,6 +7,7 @@
 
 mod config;
 mod conv;
+mod cpu;
 mod fast;
 mod feat_net;
 mod georef;
@@ -16,8 +17,10 @@ pub mod hs_op;
 pub mod kernels;
 pub mod knn;
 mod lat;
+mod net;
 mod weights;
 
 pub use config::{Config, ConfigError};
+pub use cpu::{CpuMode, CpuModeError, CPU_MODE_ENV};
 pub use georef::{DenseFeatures, GeoRef, HeadOutputs};
 pub use weights::{load_checkpoint, validate_shapes, WeightsError};
