@@ -514,8 +514,9 @@ mod tests {
         assert!(worst_exp < 1e-6, "exp error {worst_exp}");
     }
 
-    /// Each mode computes a product within f32 noise of f64, and the forced modes really
-    /// run other micro-kernels: their roundings differ from the best mode's somewhere.
+    /// Each mode computes a product within f32 noise of f64, and forcing the portable mode
+    /// really reaches gemm: its unfused multiply-adds round differently from the FMA
+    /// kernels somewhere (AVX2 and AVX-512 accumulate in the same order, so they agree).
     #[test]
     fn every_mode_runs_its_own_gemm() {
         let (m, k, n) = (70, 45, 33);
@@ -530,17 +531,16 @@ mod tests {
         let want: Vec<f64> = (0..m * n)
             .map(|e| (0..k).map(|t| at[t * m + e / n] as f64 * b[t * n + e % n] as f64).sum())
             .collect();
-        let mut results = Vec::new();
+        let mut results = std::collections::HashMap::new();
         for cpu in CpuMode::supported() {
             let mut c = vec![0f32; m * n];
             gemm(cpu, MatMut::new(&mut c, m, n, n as isize), Mat::new(&at, m, k, 1, m as isize), Mat::rows(&b, k, n), false);
             let err = c.iter().zip(&want).map(|(&g, &w)| (g as f64 - w).abs()).fold(0.0, f64::max);
             assert!(err < 1e-5, "{cpu}: {err}");
-            results.push(c);
+            results.insert(cpu, c);
         }
-        assert!(results.len() >= 2 || CpuMode::best() == CpuMode::Portable);
-        for r in &results[1..] {
-            assert_ne!(r, &results[0], "a forced mode gave bit-identical results: was it forced?");
+        if CpuMode::best() != CpuMode::Portable {
+            assert!(results[&CpuMode::Portable] != results[&CpuMode::best()], "portable and {} agree to the bit: was it forced?", CpuMode::best());
         }
     }
 
