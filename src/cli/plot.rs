@@ -134,8 +134,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let icp = if no_icp {
                 None
             } else {
-                let icp_args = RefinerArgs { method: Method::Icp, ..refiner.clone() };
-                rows(&icp_args, 1)?.pop().map(|(_, m)| m)
+                // The same number of steps as GeoReF (`georef replay --method icp` by
+                // default): one step was a weaker baseline than the one users get.
+                let icp_args = RefinerArgs { method: Method::Icp, keep_best_fit: None, ..refiner.clone() };
+                rows(&icp_args, iterations)?.pop().map(|(_, m)| m)
             };
             let metrics: Vec<Metrics> = stages.iter().map(|(_, m)| m.clone()).collect();
             georef::atomic::write_with(&out, |p| plot_metrics(&metrics, icp.as_ref(), p))?;
