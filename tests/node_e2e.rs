@@ -5,13 +5,12 @@
 #[path = "node_support/mod.rs"]
 mod support;
 
-use georef::bag::{BagReader, BagWriter};
+use georef::bag::BagWriter;
 use georef::geometry::Camera;
-use georef::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray, RefinementStatus};
+use georef::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray};
 use georef::msgs::pointcloud::encode_xyz;
 use georef::msgs::sensor_msgs::CameraInfo;
 use georef::msgs::vision_msgs::Detection3DArray;
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -46,40 +45,6 @@ fn write_bag(path: &Path) -> usize {
     detections
 }
 
-type Key = (u64, String);
-/// Refined pose (position, orientation quaternion, size) by (stamp, id).
-type Refined = BTreeMap<Key, [f64; 10]>;
-/// Status (code, iterations) by (stamp, id).
-type Statuses = BTreeMap<Key, (u8, u32)>;
-
-/// The refined poses and the statuses of a bag.
-fn outputs(path: &Path) -> (Refined, Statuses) {
-    let mut refined = BTreeMap::new();
-    let mut statuses = BTreeMap::new();
-    for m in BagReader::open(path).unwrap() {
-        let m = m.unwrap();
-        match m.topic() {
-            "/georef/refined" => {
-                let a: Detection3DArray = m.decode().unwrap();
-                for d in a.detections {
-                    let p = d.results[0].pose.pose;
-                    let v = [
-                        p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
-                        p.orientation.w, d.bbox.size.x, d.bbox.size.y, d.bbox.size.z,
-                    ];
-                    refined.insert((a.header.stamp.as_nanos(), d.id), v);
-                }
-            }
-            "/georef/status" => {
-                let s: RefinementStatus = m.decode().unwrap();
-                statuses.insert((s.header.stamp.as_nanos(), s.id.clone()), (s.code, s.iterations));
-            }
-            _ => {}
-        }
-    }
-    (refined, statuses)
-}
-
 #[test]
 fn played_bag_comes_back_refined_as_replay_refines_it() {
     if !enter_netns("played_bag_comes_back_refined_as_replay_refines_it") {
@@ -92,12 +57,7 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
     let detections = write_bag(&input);
 
     let replayed = d.join("replay.mcap");
-    let out = Command::new(georef_bin())
-        .current_dir(root())
-        .args(["replay", input.to_str().unwrap(), "--out", replayed.to_str().unwrap(), "--model", model.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "replay failed: {}", String::from_utf8_lossy(&out.stderr));
+    replay(&input, &replayed, &model, &[]);
 
     let node_log = d.join("node.log");
     let model_arg = format!("model_path:={}", model.display());
@@ -146,16 +106,10 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
     let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
     assert_eq!(code, Some(0));
 
-    let (want_refined, want_status) = outputs(&replayed);
-    let (got_refined, got_status) = outputs(&recorded);
-    assert_eq!(want_status.len(), detections, "replay has a status per detection");
-    assert_eq!(got_status, want_status, "same codes and iteration counts per detection");
-    assert_eq!(want_refined.len(), FRAMES as usize * CLASSES.len(), "every known-class detection refined by replay");
-    assert_eq!(got_refined.keys().collect::<Vec<_>>(), want_refined.keys().collect::<Vec<_>>());
-    for (k, want) in &want_refined {
-        let got = &got_refined[k];
-        for (a, b) in got.iter().zip(want) {
-            assert!((a - b).abs() <= 1e-9, "{k:?}: node {got:?} vs replay {want:?}");
-        }
-    }
+    let (want, got) = (BagOutputs::read(&replayed), BagOutputs::read(&recorded));
+    let codes = |o: &BagOutputs| o.statuses.iter().map(|(k, s)| (k.clone(), (s.code, s.iterations))).collect::<Vec<_>>();
+    assert_eq!(want.statuses.len(), detections, "replay has a status per detection");
+    assert_eq!(codes(&got), codes(&want), "same codes and iteration counts per detection");
+    assert_eq!(want.refined.len(), FRAMES as usize * CLASSES.len(), "every known-class detection refined by replay");
+    got.assert_same_poses(&want);
 }

@@ -7,8 +7,7 @@
 mod support;
 
 use georef::bag::{BagReader, BagWriter};
-use georef::msgs::georef_msgs::{ObjectCloudArray, RefinementStatus, SOURCE_TRACK};
-use georef::msgs::vision_msgs::Detection3DArray;
+use georef::msgs::georef_msgs::{ObjectCloudArray, SOURCE_TRACK};
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
@@ -48,37 +47,6 @@ fn write_bag(dir: &Path) -> std::path::PathBuf {
     path
 }
 
-type Key = (u64, String);
-
-/// Refined poses and (code, source, frames since detection, iterations) by (stamp, id).
-fn outputs(path: &Path) -> (BTreeMap<Key, [f64; 10]>, BTreeMap<Key, (u8, u8, u32, u32)>) {
-    let mut refined = BTreeMap::new();
-    let mut statuses = BTreeMap::new();
-    for m in BagReader::open(path).unwrap() {
-        let m = m.unwrap();
-        match m.topic() {
-            "/georef/refined" => {
-                let a: Detection3DArray = m.decode().unwrap();
-                for d in a.detections {
-                    let p = d.results[0].pose.pose;
-                    let v = [
-                        p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
-                        p.orientation.w, d.bbox.size.x, d.bbox.size.y, d.bbox.size.z,
-                    ];
-                    refined.insert((a.header.stamp.as_nanos(), d.id), v);
-                }
-            }
-            "/georef/status" => {
-                let s: RefinementStatus = m.decode().unwrap();
-                let v = (s.code, s.init_source, s.frames_since_detection, s.iterations);
-                statuses.insert((s.header.stamp.as_nanos(), s.id.clone()), v);
-            }
-            _ => {}
-        }
-    }
-    (refined, statuses)
-}
-
 #[test]
 fn tracking_node_refines_a_played_sequence_as_replay_does() {
     if !enter_netns("tracking_node_refines_a_played_sequence_as_replay_does") {
@@ -90,14 +58,9 @@ fn tracking_node_refines_a_played_sequence_as_replay_does() {
     let input = write_bag(d);
     // Random weights fit no prior: keep every track, so the cut is what ends one.
     let replayed = d.join("replay.mcap");
-    let out = Command::new(georef_bin())
-        .current_dir(root())
-        .args(["replay", input.to_str().unwrap(), "--out", replayed.to_str().unwrap(), "--model", model.to_str().unwrap()])
-        .args(["--tracking", "--track-min-fit", "0"])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "replay failed: {}", String::from_utf8_lossy(&out.stderr));
-    let (want_refined, want_status) = outputs(&replayed);
+    replay(&input, &replayed, &model, &["--tracking", "--track-min-fit", "0"]);
+    let want = BagOutputs::read(&replayed);
+    let want_status = track_statuses(&want);
     assert!(want_status.values().any(|s| s.0 == georef::status::StatusCode::TrackLost as u8), "{want_status:#?}");
     assert!(want_status.values().any(|s| s.1 == SOURCE_TRACK && s.0 == 0), "{want_status:#?}");
 
@@ -142,12 +105,12 @@ fn tracking_node_refines_a_played_sequence_as_replay_does() {
     }
     let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
     assert_eq!(code, Some(0));
-    let (got_refined, got_status) = outputs(&recorded);
-    assert_eq!(got_status, want_status, "same codes, sources, frames since detection and iterations");
-    assert_eq!(got_refined.keys().collect::<Vec<_>>(), want_refined.keys().collect::<Vec<_>>());
-    for (k, want) in &want_refined {
-        for (a, b) in got_refined[k].iter().zip(want) {
-            assert!((a - b).abs() <= 1e-9, "{k:?}: node {:?} vs replay {want:?}", got_refined[k]);
-        }
-    }
+    let got = BagOutputs::read(&recorded);
+    assert_eq!(track_statuses(&got), want_status, "same codes, sources, frames since detection and iterations");
+    got.assert_same_poses(&want);
+}
+
+/// (code, source, frames since detection, iterations) by detection.
+fn track_statuses(o: &BagOutputs) -> BTreeMap<OutputKey, (u8, u8, u32, u32)> {
+    o.statuses.iter().map(|(k, s)| (k.clone(), (s.code, s.init_source, s.frames_since_detection, s.iterations))).collect()
 }

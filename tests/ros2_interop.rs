@@ -10,7 +10,6 @@ mod ros2;
 use georef::bag::BagWriter;
 use georef::msgs::georef_msgs::ObjectCloud;
 use georef::msgs::pointcloud::encode_xyz;
-use std::process::Command;
 use support::*;
 
 #[test]
@@ -33,12 +32,7 @@ fn rclpy_sees_the_node_and_gets_frames_refined_as_replay_does() {
     w.finish().unwrap();
 
     let replayed = d.join("replay.mcap");
-    let out = Command::new(georef_bin())
-        .current_dir(root())
-        .args(["replay", input.to_str().unwrap(), "--out", replayed.to_str().unwrap(), "--model", model.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "replay failed: {}", String::from_utf8_lossy(&out.stderr));
+    replay(&input, &replayed, &model, &[]);
 
     let log = d.join("node.log");
     let out = ros2::ros2_python(root(), "ros2_interop.py")

@@ -35,39 +35,8 @@ fn rosidl_hash(path: &Path, ros_name: &str) -> String {
 
 #[test]
 fn every_definition_hashes_as_rosidl_does() {
-    let defs: Vec<&'static Definition> = vec![
-        &builtin_interfaces::TIME,
-        &builtin_interfaces::DURATION,
-        &std_msgs::HEADER,
-        &std_msgs::COLOR_RGBA,
-        &geometry_msgs::POINT,
-        &geometry_msgs::QUATERNION,
-        &geometry_msgs::POSE,
-        &geometry_msgs::POSE_WITH_COVARIANCE,
-        &geometry_msgs::VECTOR3,
-        &sensor_msgs::POINT_FIELD,
-        &sensor_msgs::POINT_CLOUD2,
-        &sensor_msgs::REGION_OF_INTEREST,
-        &sensor_msgs::CAMERA_INFO,
-        &sensor_msgs::COMPRESSED_IMAGE,
-        &vision_msgs::OBJECT_HYPOTHESIS,
-        &vision_msgs::OBJECT_HYPOTHESIS_WITH_POSE,
-        &vision_msgs::BOUNDING_BOX3D,
-        &vision_msgs::DETECTION3D,
-        &vision_msgs::DETECTION3D_ARRAY,
-        &visualization_msgs::UV_COORDINATE,
-        &visualization_msgs::MESH_FILE,
-        &visualization_msgs::MARKER,
-        &visualization_msgs::MARKER_ARRAY,
-        &diagnostic_msgs::KEY_VALUE,
-        &diagnostic_msgs::DIAGNOSTIC_STATUS,
-        &diagnostic_msgs::DIAGNOSTIC_ARRAY,
-        &georef_msgs::OBJECT_CLOUD,
-        &georef_msgs::OBJECT_CLOUD_ARRAY,
-        &georef_msgs::REFINEMENT_STATUS,
-    ];
     let mut wrong = Vec::new();
-    for def in defs {
+    for def in all_definitions() {
         let ros_name = format!("{}/msg/{}", def.package, def.name);
         let expected = rosidl_hash(&description_file(def), &ros_name);
         let ours = rihs01(def).unwrap();

@@ -43,4 +43,6 @@ fn one_minute_overload_keeps_resources_flat_and_the_log_small() {
     for noise in ["not known to node", "Message size", "ROS_DISTRO", "PollEventSender", "ReaderProxy"] {
         assert!(!node_log.contains(noise), "the log still contains {noise:?}");
     }
+    // A log file is read by tools, not a terminal: no colour escapes.
+    assert!(!node_log.contains('\u{1b}'), "ANSI escape codes in a log written to a file");
 }

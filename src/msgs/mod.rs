@@ -257,6 +257,43 @@ macro_rules! ros_message {
 }
 pub(crate) use ros_message;
 
+/// Every message definition georef speaks, dependencies included: what the type-hash
+/// and schema checks walk over.
+pub fn all_definitions() -> Vec<&'static Definition> {
+    use crate::msgs::*;
+    vec![
+        &builtin_interfaces::TIME,
+        &builtin_interfaces::DURATION,
+        &std_msgs::HEADER,
+        &std_msgs::COLOR_RGBA,
+        &geometry_msgs::POINT,
+        &geometry_msgs::QUATERNION,
+        &geometry_msgs::POSE,
+        &geometry_msgs::POSE_WITH_COVARIANCE,
+        &geometry_msgs::VECTOR3,
+        &sensor_msgs::POINT_FIELD,
+        &sensor_msgs::POINT_CLOUD2,
+        &sensor_msgs::REGION_OF_INTEREST,
+        &sensor_msgs::CAMERA_INFO,
+        &sensor_msgs::COMPRESSED_IMAGE,
+        &vision_msgs::OBJECT_HYPOTHESIS,
+        &vision_msgs::OBJECT_HYPOTHESIS_WITH_POSE,
+        &vision_msgs::BOUNDING_BOX3D,
+        &vision_msgs::DETECTION3D,
+        &vision_msgs::DETECTION3D_ARRAY,
+        &visualization_msgs::UV_COORDINATE,
+        &visualization_msgs::MESH_FILE,
+        &visualization_msgs::MARKER,
+        &visualization_msgs::MARKER_ARRAY,
+        &diagnostic_msgs::KEY_VALUE,
+        &diagnostic_msgs::DIAGNOSTIC_STATUS,
+        &diagnostic_msgs::DIAGNOSTIC_ARRAY,
+        &georef_msgs::OBJECT_CLOUD,
+        &georef_msgs::OBJECT_CLOUD_ARRAY,
+        &georef_msgs::REFINEMENT_STATUS,
+    ]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -298,40 +335,6 @@ mod tests {
             .collect()
     }
 
-    pub(crate) fn all_definitions() -> Vec<&'static Definition> {
-        use crate::msgs::*;
-        vec![
-            &builtin_interfaces::TIME,
-            &builtin_interfaces::DURATION,
-            &std_msgs::HEADER,
-            &std_msgs::COLOR_RGBA,
-            &geometry_msgs::POINT,
-            &geometry_msgs::QUATERNION,
-            &geometry_msgs::POSE,
-            &geometry_msgs::POSE_WITH_COVARIANCE,
-            &geometry_msgs::VECTOR3,
-            &sensor_msgs::POINT_FIELD,
-            &sensor_msgs::POINT_CLOUD2,
-            &sensor_msgs::REGION_OF_INTEREST,
-            &sensor_msgs::CAMERA_INFO,
-            &sensor_msgs::COMPRESSED_IMAGE,
-            &vision_msgs::OBJECT_HYPOTHESIS,
-            &vision_msgs::OBJECT_HYPOTHESIS_WITH_POSE,
-            &vision_msgs::BOUNDING_BOX3D,
-            &vision_msgs::DETECTION3D,
-            &vision_msgs::DETECTION3D_ARRAY,
-            &visualization_msgs::UV_COORDINATE,
-            &visualization_msgs::MESH_FILE,
-            &visualization_msgs::MARKER,
-            &visualization_msgs::MARKER_ARRAY,
-            &diagnostic_msgs::KEY_VALUE,
-            &diagnostic_msgs::DIAGNOSTIC_STATUS,
-            &diagnostic_msgs::DIAGNOSTIC_ARRAY,
-            &georef_msgs::OBJECT_CLOUD,
-            &georef_msgs::OBJECT_CLOUD_ARRAY,
-            &georef_msgs::REFINEMENT_STATUS,
-        ]
-    }
 
     #[test]
     fn schema_text_concatenates_like_rosbag2() {

@@ -247,6 +247,12 @@ pub fn filter() -> EnvFilter {
     EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(DEFAULT_FILTER))
 }
 
+/// Whether log lines carry ANSI colour: stderr is a terminal and `NO_COLOR` is unset.
+fn colour() -> bool {
+    use std::io::IsTerminal;
+    std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty())
+}
+
 /// Installs the policy for the process (stderr, [`filter`], rate limiting) and starts
 /// the thread that writes the summaries. Keep the guard until exit.
 pub fn init() -> LogGuard {
@@ -254,7 +260,9 @@ pub fn init() -> LogGuard {
     tracing_subscriber::registry()
         .with(filter())
         .with(limit.clone())
-        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
+        // Colour only for a person at a terminal: journald, files and pipes get plain
+        // text (NO_COLOR, the common convention, turns it off there too).
+        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_ansi(colour()))
         // Inert until the node starts; then its INFO and above also go to /rosout.
         .with(crate::ros::rosout::layer())
         .init();

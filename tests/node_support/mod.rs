@@ -112,6 +112,73 @@ pub fn wait_for_log(log: &Path, needle: &str, limit: Duration) -> bool {
     false
 }
 
+/// `georef replay INPUT --out OUT --model MODEL EXTRA…`, which must succeed: the
+/// reference the node's outputs are compared with.
+pub fn replay(input: &Path, out: &Path, model: &Path, extra: &[&str]) {
+    let o = Command::new(georef_bin())
+        .current_dir(root())
+        .arg("replay")
+        .arg(input)
+        .arg("--out")
+        .arg(out)
+        .arg("--model")
+        .arg(model)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A detection's key in a bag's outputs: (header stamp in ns, detection id).
+pub type OutputKey = (u64, String);
+
+/// What a bag holds on the output topics, by detection.
+pub struct BagOutputs {
+    /// Refined pose by detection: position, orientation quaternion (x, y, z, w), size.
+    pub refined: std::collections::BTreeMap<OutputKey, [f64; 10]>,
+    /// The status of every detection.
+    pub statuses: std::collections::BTreeMap<OutputKey, georef::msgs::georef_msgs::RefinementStatus>,
+}
+
+impl BagOutputs {
+    /// Reads `/georef/refined` and `/georef/status` of a bag.
+    pub fn read(path: &Path) -> BagOutputs {
+        use georef::msgs::vision_msgs::Detection3DArray;
+        let mut out = BagOutputs { refined: Default::default(), statuses: Default::default() };
+        for m in georef::bag::BagReader::open(path).unwrap() {
+            let m = m.unwrap();
+            match m.topic() {
+                "/georef/refined" => {
+                    let a: Detection3DArray = m.decode().unwrap();
+                    for d in a.detections {
+                        let (p, s) = (d.results[0].pose.pose, d.bbox.size);
+                        let (q, t) = (p.orientation, p.position);
+                        let v = [t.x, t.y, t.z, q.x, q.y, q.z, q.w, s.x, s.y, s.z];
+                        out.refined.insert((a.header.stamp.as_nanos(), d.id), v);
+                    }
+                }
+                "/georef/status" => {
+                    let s: georef::msgs::georef_msgs::RefinementStatus = m.decode().unwrap();
+                    out.statuses.insert((s.header.stamp.as_nanos(), s.id.clone()), s);
+                }
+                _ => {}
+            }
+        }
+        out
+    }
+
+    /// Asserts the same detections refined to the same poses (to 1e-9) as in `want`.
+    pub fn assert_same_poses(&self, want: &BagOutputs) {
+        assert_eq!(self.refined.keys().collect::<Vec<_>>(), want.refined.keys().collect::<Vec<_>>());
+        for (k, w) in &want.refined {
+            let got = &self.refined[k];
+            for (a, b) in got.iter().zip(w) {
+                assert!((a - b).abs() <= 1e-9, "{k:?}: node {got:?} vs replay {w:?}");
+            }
+        }
+    }
+}
+
 /// Writes random compact GeoReF weights (and the config JSON beside them) into `dir`:
 /// the node and replay give the same results with any weights, so tests need no
 /// trained model. The depth factor of the translation head is centred on 1 (its
