@@ -14,8 +14,47 @@ use georef::msgs::pointcloud::{decode_xyz, encode_xyz, encode_xyz_with, EncodeLa
 use georef::msgs::sensor_msgs::{CameraInfo, PointField};
 use georef::msgs::to_cdr;
 use georef::msgs::vision_msgs::Detection3DArray;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
+
+/// The largest single allocation an input may cause: libFuzzer's `-malloc_limit_mb`
+/// (from `-rss_limit_mb=2048`) catches a 4 GiB reservation, the stable toolchain's
+/// allocator would quietly overcommit it, so this test watches the requests itself.
+const ALLOCATION_LIMIT: usize = 256 << 20;
+
+thread_local! {
+    static LARGEST: Cell<usize> = const { Cell::new(0) };
+}
+
+/// The system allocator, noting each thread's largest request.
+struct Watch;
+
+unsafe impl GlobalAlloc for Watch {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note(layout.size());
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note(layout.size());
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note(new_size);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+fn note(size: usize) {
+    let _ = LARGEST.try_with(|l| l.set(l.get().max(size)));
+}
+
+#[global_allocator]
+static WATCH: Watch = Watch;
 
 fn fuzz_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz")
@@ -46,11 +85,13 @@ fn every_corpus_and_crash_file_runs_cleanly() {
             let name = path.display().to_string();
             std::thread::spawn(move || {
                 let ok = std::panic::catch_unwind(|| run(target, &data)).is_ok();
-                let _ = tx.send(ok);
+                let _ = tx.send((ok, LARGEST.with(Cell::get)));
             });
             match rx.recv_timeout(Duration::from_secs(10)) {
-                Ok(true) => {}
-                Ok(false) => panic!("{name} panicked in target {target}"),
+                Ok((true, largest)) => {
+                    assert!(largest <= ALLOCATION_LIMIT, "{name} made a {largest}-byte allocation in target {target}")
+                }
+                Ok((false, _)) => panic!("{name} panicked in target {target}"),
                 Err(_) => panic!("{name} took over 10 s in target {target}"),
             }
             total += 1;

@@ -15,6 +15,7 @@
 //! the messages before the damage plus one error.
 
 mod input;
+mod lengths;
 mod qos;
 mod reader;
 mod writer;
@@ -47,6 +48,18 @@ pub enum BagError {
     /// The MCAP layer failed (truncated file, bad record, CRC mismatch, …).
     #[error("MCAP: {0}")]
     Mcap(#[from] mcap::McapError),
+    /// A record's length field claims more bytes than the record holds.
+    #[error("record (opcode {opcode:#04x}): {what} of {len} bytes runs past the record's end ({available} bytes left)")]
+    RecordLength {
+        /// The record's opcode.
+        opcode: u8,
+        /// The field.
+        what: &'static str,
+        /// Its declared length.
+        len: u64,
+        /// Bytes left in the record at that field.
+        available: u64,
+    },
     /// One chunk is damaged; reading goes on after it.
     #[error("{0}")]
     DamagedChunk(ChunkDamage),

@@ -210,7 +210,7 @@ impl<R: Read> BagReader<R> {
     fn record(&mut self, opcode: u8, data: &[u8]) -> Result<(), BagError> {
         if opcode == op::MESSAGE_INDEX {
             if let Some(d) = &mut self.damaged {
-                if let Ok(Record::MessageIndex(index)) = mcap::parse_record(opcode, data) {
+                if let Ok(Record::MessageIndex(index)) = super::lengths::parse_record(opcode, data) {
                     *d.messages_lost.get_or_insert(0) += index.records.len() as u64;
                 }
             }
@@ -226,7 +226,7 @@ impl<R: Read> BagReader<R> {
             op::CHUNK => {
                 let index = self.chunks;
                 self.chunks += 1;
-                let (range, result) = match mcap::parse_record(opcode, data) {
+                let (range, result) = match super::lengths::parse_record(opcode, data) {
                     Ok(Record::Chunk { header, data }) => (
                         (header.message_start_time, header.message_end_time),
                         self.chunk(&header, &data),
@@ -259,7 +259,7 @@ impl<R: Read> BagReader<R> {
 
     /// A schema, channel or message record; other records are skipped.
     fn plain(&mut self, opcode: u8, data: &[u8]) -> Result<Option<BagMessage>, BagError> {
-        match mcap::parse_record(opcode, data)? {
+        match super::lengths::parse_record(opcode, data)? {
             Record::Schema { header, data } => {
                 self.channels
                     .add_schema(header, Cow::Owned(data.into_owned()))?;
@@ -335,7 +335,7 @@ impl<R: Read> BagReader<R> {
             let (record, tail) = rest[9..].split_at(len as usize);
             rest = tail;
             if let Record::Message { header: m, .. } =
-                mcap::parse_record(opcode, record).map_err(|e| e.to_string())?
+                super::lengths::parse_record(opcode, record).map_err(|e| e.to_string())?
             {
                 if m.log_time < header.message_start_time || m.log_time > header.message_end_time {
                     return Err(format!(

@@ -368,13 +368,15 @@ const MAX_DEPTH: usize = 64;
 
 /// Decodes one pickle held in memory.
 pub fn from_slice(data: &[u8]) -> Result<Value, PickleError> {
-    let obj = Machine {
+    let mut machine = Machine {
         data,
         pos: 0,
         stack: Vec::new(),
         memo: HashMap::new(),
-    }
-    .run()?;
+        containers: Vec::new(),
+    };
+    // Converted while the machine, which breaks reference cycles on drop, still lives.
+    let obj = machine.run()?;
     to_value(&obj, 0)
 }
 
@@ -414,6 +416,23 @@ struct Machine<'a> {
     pos: usize,
     stack: Vec<Obj>,
     memo: HashMap<u32, Obj>,
+    /// Every list and dict made, so that dropping the machine can empty them: a pickle
+    /// may put a container inside itself (through the memo), a cycle of `Rc`s that would
+    /// otherwise never be freed (found by `cargo fuzz run pickle`).
+    containers: Vec<Obj>,
+}
+
+impl Drop for Machine<'_> {
+    fn drop(&mut self) {
+        for c in self.containers.drain(..) {
+            // Taken out, then dropped once the RefCell is no longer borrowed.
+            match c {
+                Obj::List(l) => drop(l.take()),
+                Obj::Dict(d) => drop(d.take()),
+                _ => {}
+            }
+        }
+    }
 }
 
 /// The name `pickletools` gives an opcode we do not implement.
@@ -486,6 +505,12 @@ impl<'a> Machine<'a> {
 
     fn utf8(&self, offset: usize, b: &[u8]) -> Result<String, PickleError> {
         String::from_utf8(b.to_vec()).map_err(|_| self.malformed(offset, "string is not UTF-8"))
+    }
+
+    /// Pushes a new list or dict, noted for [`Drop`].
+    fn push_container(&mut self, c: Obj) {
+        self.containers.push(c.clone());
+        self.stack.push(c);
     }
 
     fn pop(&mut self, offset: usize) -> Result<Obj, PickleError> {
@@ -715,7 +740,7 @@ impl<'a> Machine<'a> {
         Ok(NdArray { shape, data })
     }
 
-    fn run(mut self) -> Result<Obj, PickleError> {
+    fn run(&mut self) -> Result<Obj, PickleError> {
         loop {
             let offset = self.pos;
             let code = self.u8()?;
@@ -813,7 +838,7 @@ impl<'a> Machine<'a> {
                     let items = self.stack.split_off(self.stack.len() - n);
                     self.stack.push(Obj::Tuple(Rc::new(items)));
                 }
-                b']' => self.stack.push(Obj::List(Rc::new(RefCell::new(Vec::new())))),
+                b']' => self.push_container(Obj::List(Rc::default())),
                 b'a' => {
                     let item = self.pop(offset)?;
                     self.append(offset, vec![item])?;
@@ -822,10 +847,10 @@ impl<'a> Machine<'a> {
                     let items = self.pop_mark(offset)?;
                     self.append(offset, items)?;
                 }
-                b'}' => self.stack.push(Obj::Dict(Rc::new(RefCell::new(Vec::new())))),
+                b'}' => self.push_container(Obj::Dict(Rc::default())),
                 b'd' => {
                     let items = self.pop_mark(offset)?;
-                    self.stack.push(Obj::Dict(Rc::new(RefCell::new(Vec::new()))));
+                    self.push_container(Obj::Dict(Rc::default()));
                     self.set_items(offset, items)?;
                 }
                 b's' => {
@@ -989,6 +1014,19 @@ mod tests {
         // A 2x3 array [[1,2,3],[4,5,6]] stored column-major is 1 4 2 5 3 6.
         let f = ArrayData::Int(vec![1, 4, 2, 5, 3, 6]);
         assert_eq!(to_c_order(f, &[2, 3]), ArrayData::Int(vec![1, 2, 3, 4, 5, 6]));
+    }
+
+    #[test]
+    fn a_list_that_contains_itself_is_refused_and_freed() {
+        // EMPTY_LIST, BINPUT 0, BINGET 0, APPEND, STOP: `l = []; l.append(l)`.
+        let data = b"\x80\x02]q\x00h\x00a.";
+        let e = from_slice(data).unwrap_err();
+        assert!(e.to_string().contains("self-reference"), "{e}");
+        let mut m = Machine { data, pos: 0, stack: Vec::new(), memo: HashMap::new(), containers: Vec::new() };
+        let Ok(Obj::List(l)) = m.run() else { panic!("not a list") };
+        let weak = Rc::downgrade(&l);
+        drop((l, m));
+        assert!(weak.upgrade().is_none(), "the cycle outlived the machine");
     }
 
     #[test]
