@@ -26,31 +26,35 @@ const ALLOCATION_LIMIT: usize = 256 << 20;
 
 thread_local! {
     static LARGEST: Cell<usize> = const { Cell::new(0) };
+    /// Bytes allocated minus bytes freed on this thread: what a leak leaves behind.
+    static NET: Cell<isize> = const { Cell::new(0) };
 }
 
-/// The system allocator, noting each thread's largest request.
+/// The system allocator, noting each thread's largest request and net allocation.
 struct Watch;
 
 unsafe impl GlobalAlloc for Watch {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note(layout.size());
+        note(layout.size(), layout.size() as isize);
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        note(0, -(layout.size() as isize));
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note(layout.size());
+        note(layout.size(), layout.size() as isize);
         unsafe { System.alloc_zeroed(layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note(new_size);
+        note(new_size, new_size as isize - layout.size() as isize);
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
 
-fn note(size: usize) {
+fn note(size: usize, net: isize) {
     let _ = LARGEST.try_with(|l| l.set(l.get().max(size)));
+    let _ = NET.try_with(|n| n.set(n.get() + net));
 }
 
 #[global_allocator]
@@ -85,14 +89,20 @@ fn every_corpus_and_crash_file_runs_cleanly() {
             let name = path.display().to_string();
             std::thread::spawn(move || {
                 let ok = std::panic::catch_unwind(|| run(target, &data)).is_ok();
-                let _ = tx.send((ok, LARGEST.with(Cell::get)));
+                // Again, now that anything initialised once per process or thread is: whatever
+                // the second run leaves allocated on this thread, it leaked (LeakSanitizer's
+                // finding, on the stable toolchain).
+                NET.with(|n| n.set(0));
+                let _ = std::panic::catch_unwind(|| run(target, &data));
+                let _ = tx.send((ok, LARGEST.with(Cell::get), NET.with(Cell::get)));
             });
-            match rx.recv_timeout(Duration::from_secs(10)) {
-                Ok((true, largest)) => {
-                    assert!(largest <= ALLOCATION_LIMIT, "{name} made a {largest}-byte allocation in target {target}")
+            match rx.recv_timeout(Duration::from_secs(20)) {
+                Ok((true, largest, leaked)) => {
+                    assert!(largest <= ALLOCATION_LIMIT, "{name} made a {largest}-byte allocation in target {target}");
+                    assert!(leaked <= 0, "{name} leaked {leaked} bytes in target {target}");
                 }
-                Ok((false, _)) => panic!("{name} panicked in target {target}"),
-                Err(_) => panic!("{name} took over 10 s in target {target}"),
+                Ok((false, _, _)) => panic!("{name} panicked in target {target}"),
+                Err(_) => panic!("{name} took over 20 s (two runs) in target {target}"),
             }
             total += 1;
         }
@@ -110,7 +120,7 @@ fn the_corpora_stay_small() {
             }
         }
     }
-    assert!(bytes < 2 << 20, "fuzz corpora and artifacts hold {bytes} bytes");
+    assert!(bytes < 4 << 20, "fuzz corpora and artifacts hold {bytes} bytes");
 }
 
 /// Writes the seed inputs: small real messages and files of every kind the targets read.

@@ -31,8 +31,10 @@ fn one_minute_overload_keeps_resources_flat_and_the_log_small() {
     let node_log = std::fs::read_to_string(&log).unwrap_or_default();
     eprintln!("{stdout}\n{}\n--- node log ---\n{node_log}", String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "the soak failed (see above)");
+    // The driver does not signal the node it has already stopped.
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("No such process"), "bench-node killed an exited node");
     let rows: Vec<&str> = stdout.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| t ")).collect();
-    assert!(rows.len() >= 5, "one row per 10 s: {rows:?}");
+    assert_eq!(rows.len(), 6, "one row per 10 s, the last at 60 s: {rows:?}");
     // Overload really dropped frames, and the log says so.
     let last: Vec<&str> = rows.last().unwrap().split('|').map(str::trim).collect();
     let dropped: u64 = last[13].parse().expect("frames_dropped in the last row");

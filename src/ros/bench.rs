@@ -80,12 +80,14 @@ pub(crate) fn rss_kib(pid: u32) -> u64 {
 /// The benchmark's side of DDS: the node's inputs, its refined output and its
 /// diagnostics.
 pub(crate) struct Rig {
-    pub(crate) node: Node,
+    // Fields drop in this order: the endpoints while their node and participant still
+    // run (the other way round, RustDDS logs "Cannot remove Writer GUID …" per endpoint).
     pub(crate) info: Publisher<CameraInfo>,
     pub(crate) clouds: Publisher<ObjectCloudArray>,
     pub(crate) dets: Publisher<Detection3DArray>,
     pub(crate) refined: Subscription<Detection3DArray>,
     pub(crate) diagnostics: Subscription<DiagnosticArray>,
+    pub(crate) node: Node,
     _context: ros2_client::Context,
 }
 
@@ -193,7 +195,12 @@ pub(crate) struct ChildGuard(pub(crate) Child);
 
 impl Drop for ChildGuard {
     fn drop(&mut self) {
-        let _ = Command::new("kill").args(["-TERM", &self.0.id().to_string()]).status();
+        // Already stopped (the soak ends it itself): nothing to signal, and `kill` would
+        // print "No such process".
+        if let Ok(Some(_)) = self.0.try_wait() {
+            return;
+        }
+        let _ = Command::new("kill").args(["-TERM", &self.0.id().to_string()]).stderr(Stdio::null()).status();
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(2) {
             if let Ok(Some(_)) = self.0.try_wait() {

@@ -309,7 +309,9 @@ pub fn soak(opts: &SoakOptions) -> anyhow::Result<SoakReport> {
     let mut next_sample = start + opts.sample_every;
     let mut diagnostics = BTreeMap::new();
     let (mut sent, mut received) = (0u64, 0u64);
-    while start.elapsed() < opts.duration {
+    // Until the duration is over and the row due at its end (when it is a multiple of
+    // the interval) is printed: 30 minutes at 60 s give 30 rows.
+    while start.elapsed() < opts.duration || next_sample <= start + opts.duration {
         let now = Instant::now();
         if now >= next_send {
             send(&mut flight, &mut rng)?;
