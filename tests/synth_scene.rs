@@ -257,3 +257,69 @@ fn a_missing_or_broken_model_directory_is_a_clear_error() {
     let err = ModelLibrary::load(dir.path()).unwrap_err().to_string();
     assert!(err.contains("model of x"), "{err}");
 }
+
+#[test]
+fn a_turned_lid_keeps_the_base_moves_the_lid_rigidly_and_resizes_the_box() {
+    let lib = library();
+    for m in lib.models().iter().filter(|m| m.category == Category::Laptop) {
+        let same = m.with_lid_turned(0.0).unwrap();
+        assert!((same.size - m.size).norm() < 1e-6, "{}: an unturned lid keeps the size", m.name);
+        for deg in [-20.0, 15.0, 30.0] {
+            let t = m.with_lid_turned(deg).unwrap();
+            assert_eq!(t.surfels.points.len(), m.surfels.points.len());
+            // The new model is centred on its own box, and that box is its size.
+            for a in 0..3 {
+                let lo = t.surfels.points.iter().map(|p| p[a]).fold(f32::INFINITY, f32::min) as f64;
+                let hi = t.surfels.points.iter().map(|p| p[a]).fold(f32::NEG_INFINITY, f32::max) as f64;
+                assert!((lo + hi).abs() < 1e-4, "{} {deg}°: axis {a} not centred", t.name);
+                assert!((t.size[a] / (hi - lo) - m.size[a] / (2.0 * m.surfels.points.iter().map(|p| p[a].abs()).fold(0.0f32, f32::max) as f64)).abs() < 0.03);
+            }
+            // Every point moved by one of two rigid motions: the base's (a shift) and the
+            // lid's (that shift and the turn about z); z never changes shape.
+            let moved: Vec<Vector3<f32>> = t.surfels.points.iter().zip(&m.surfels.points).map(|(a, b)| a - b).collect();
+            let same_as = |s: &Vector3<f32>| moved.iter().filter(|d| (*d - s).norm() < 1e-5).count();
+            let shift = *moved.iter().max_by_key(|s| same_as(s)).unwrap();
+            let base = same_as(&shift);
+            assert!(base * 10 > m.surfels.points.len(), "{} {deg}°: the base moved with the lid", t.name);
+            assert!(base * 10 < m.surfels.points.len() * 9, "{} {deg}°: nothing turned", t.name);
+            assert!(moved.iter().all(|d| (d.z - shift.z).abs() < 1e-5));
+            // Opening the lid further lowers its top: the box gets flatter.
+            if deg > 0.0 {
+                assert!(t.size.y < m.size.y, "{} {deg}°: {} vs {}", t.name, t.size.y, m.size.y);
+            }
+        }
+        assert!(m.with_lid_turned(41.0).is_err() && m.with_lid_turned(f64::NAN).is_err());
+    }
+    let mug = lib.models().iter().find(|m| m.category == Category::Mug).unwrap();
+    assert!(mug.with_lid_turned(10.0).unwrap_err().to_string().contains("only a laptop"));
+}
+
+#[test]
+fn lid_variants_make_new_laptops_without_changing_the_category_shares() {
+    let lib = library();
+    let plain = SceneConfig { split: Split::Train, seed: 5, ..SceneConfig::default() };
+    let lids = SceneConfig { laptop_lid_deg: vec![-15.0, 15.0, 30.0], ..plain.clone() };
+    let (a, b) = (SceneGenerator::new(lib, plain).unwrap(), SceneGenerator::new(lib, lids).unwrap());
+    assert_eq!(b.models().len(), a.models().len() + 3 * 3);
+    let originals: Vec<Vector3<f64>> = a.models().iter().filter(|m| m.category == Category::Laptop).map(|m| m.size).collect();
+    let (mut laptops, mut turned, mut counts) = (0, 0, [[0usize; 6]; 2]);
+    for i in 0..150 {
+        for (g, c) in [&a, &b].into_iter().zip(&mut counts) {
+            for o in g.frame(i).objects {
+                c[o.category.index()] += 1;
+            }
+        }
+        for o in b.frame(i).objects.into_iter().filter(|o| o.category == Category::Laptop) {
+            laptops += 1;
+            turned += usize::from(originals.iter().all(|s| (s - o.gt.size).norm() > 1e-9));
+        }
+    }
+    // Three of four laptops drawn are turned ones.
+    assert!(turned * 10 > laptops * 6 && turned * 10 < laptops * 9, "{turned} of {laptops}");
+    for c in 0..6 {
+        let (x, y) = (counts[0][c] as f64, counts[1][c] as f64);
+        assert!((x - y).abs() < 0.25 * x.max(y), "category {c}: {x} vs {y} objects");
+    }
+    let bad = SceneConfig { laptop_lid_deg: vec![45.0], ..SceneConfig::default() };
+    assert!(matches!(SceneGenerator::new(lib, bad), Err(SceneError::Config(m)) if m.contains("lid turn")));
+}

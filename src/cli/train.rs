@@ -116,6 +116,11 @@ pub struct Args {
     /// sensor_variants`: noisier, cleaner, leaky masks), each with its own frame pool.
     #[arg(long)]
     sensor_variants: bool,
+    /// More laptops: each train laptop also appears with its lid turned by these angles
+    /// (degrees, comma-separated, e.g. `-12,12,24`; positive opens it further). The
+    /// held-out set keeps the instances as they are.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    laptop_lid_deg: Vec<f64>,
     /// Draw a category this many times as often (`camera=2`; repeatable; unnamed: 1).
     #[arg(long, value_parser = parse_category_weight)]
     category_weight: Vec<(Category, f64)>,
@@ -366,7 +371,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let scene = |seed: u64| SceneConfig { split: Split::Train, seed, max_points: args.max_points, ..SceneConfig::default() };
     let rendered = |lib: &ModelLibrary| -> anyhow::Result<RenderedScenes> {
-        let base = scene(cfg.seed);
+        let base = SceneConfig { laptop_lid_deg: args.laptop_lid_deg.clone(), ..scene(cfg.seed) };
         let configs = if args.sensor_variants { sensor_variants(&base) } else { vec![base] };
         let sources = configs
             .into_iter()
@@ -408,6 +413,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         preset = args.preset,
         sensor_variants = args.sensor_variants,
         category_weights = ?args.category_weight,
+        laptop_lid_deg = ?args.laptop_lid_deg,
         parameters = model_cfg.num_parameters(),
         held_out = held.len(),
         iterations = cfg.iterations,

@@ -25,6 +25,10 @@ pub const MAX_MODEL_POINTS: usize = 1 << 16;
 /// A mug point belongs to the handle when its x exceeds the body radius (max |z|)
 /// by this fraction of that radius.
 pub const HANDLE_MARGIN: f32 = 0.08;
+/// A laptop's base: the points this close to its bottom (fraction of the box diagonal).
+pub const LAPTOP_BASE_THICKNESS: f32 = 0.04;
+/// The largest lid turn [`ObjectModel::with_lid_turned`] accepts (degrees).
+pub const MAX_LID_TURN_DEG: f64 = 40.0;
 
 /// Which instances a scene draws from: the 18 REAL275 train or the 18 test instances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -168,6 +172,70 @@ impl ObjectModel {
             size: size_m,
             surfels: Surfels::from_points(points),
             handle,
+        })
+    }
+
+    /// This laptop with its lid turned about the hinge by `degrees` (positive opens it
+    /// further), re-centred on the new tight box, whose extent becomes the size: another
+    /// instance of the category, since REAL275 has only three train laptops and their lids
+    /// stand at 118–133° where the test laptops' stand at 123–138°.
+    ///
+    /// In the NOCS frame a laptop's base lies flat at the bottom (lowest y), reaching from
+    /// the hinge towards +x; the lid rises from the hinge towards −x. The base is the
+    /// points within [`LAPTOP_BASE_THICKNESS`] (of the box diagonal) of the bottom and not
+    /// behind the hinge; the hinge is the base's smallest x, at the bottom.
+    pub fn with_lid_turned(&self, degrees: f64) -> Result<ObjectModel, ModelError> {
+        let invalid = |reason: String| ModelError::Invalid { instance: self.name.clone(), reason };
+        if self.category != Category::Laptop {
+            return Err(invalid(format!("only a laptop has a lid to turn, not a {}", self.category)));
+        }
+        if !(degrees.is_finite() && degrees.abs() <= MAX_LID_TURN_DEG) {
+            return Err(invalid(format!("a lid turn of {degrees}° is not within ±{MAX_LID_TURN_DEG}°")));
+        }
+        let points = &self.surfels.points;
+        let diagonal = self.size.norm() as f32;
+        let bottom = self.bottom_y();
+        let band = bottom + LAPTOP_BASE_THICKNESS * diagonal;
+        let hinge_x = points.iter().filter(|p| p.y <= band).map(|p| p.x).fold(f32::INFINITY, f32::min);
+        let lid = |p: &Vector3<f32>| p.y > band || p.x < hinge_x;
+        let lid_points = points.iter().filter(|p| lid(p)).count();
+        if lid_points * 10 < points.len() || lid_points * 10 > points.len() * 9 {
+            return Err(invalid(format!("{lid_points} of {} points above the base: no lid to turn", points.len())));
+        }
+        let (sin, cos) = (degrees.to_radians() as f32).sin_cos();
+        let turned: Vec<Vector3<f32>> = points
+            .iter()
+            .map(|p| {
+                if !lid(p) {
+                    return *p;
+                }
+                // A rotation about the hinge line (parallel to z): the lid's direction
+                // from the hinge, at angle θ from +x, goes to θ + degrees.
+                let (dx, dy) = (p.x - hinge_x, p.y - bottom);
+                Vector3::new(hinge_x + cos * dx - sin * dy, bottom + sin * dx + cos * dy, p.z)
+            })
+            .collect();
+        let extent = |ps: &[Vector3<f32>]| {
+            let lo = ps.iter().fold(Vector3::repeat(f32::INFINITY), |a, p| a.inf(p));
+            let hi = ps.iter().fold(Vector3::repeat(f32::NEG_INFINITY), |a, p| a.sup(p));
+            (lo, hi)
+        };
+        let (lo0, hi0) = extent(points);
+        let (lo, hi) = extent(&turned);
+        let centre = (lo + hi) / 2.0;
+        // The surface samples fall a little short of the mesh's box; keep that ratio, so
+        // an unturned lid gives back the instance's own size.
+        let size = Vector3::from_fn(|i, _| self.size[i] * ((hi[i] - lo[i]) / (hi0[i] - lo0[i]).max(1e-6)) as f64);
+        if turned.iter().any(|p| (p - centre).iter().any(|c| !c.is_finite())) || size.iter().any(|s| !(*s > 0.0)) {
+            return Err(invalid(format!("turning the lid by {degrees}° gave a degenerate box")));
+        }
+        Ok(ObjectModel {
+            name: format!("{}_lid{:+}", self.name, degrees),
+            category: self.category,
+            split: self.split,
+            size,
+            surfels: Surfels::from_points(turned.iter().map(|p| p - centre).collect()),
+            handle: Vec::new(),
         })
     }
 

@@ -1,7 +1,7 @@
 //! Scenes: objects resting on a table, seen by a REAL275-like depth camera.
 
 use crate::geometry::{Camera, Category, PoseEstimate};
-use crate::synth::model::{ModelLibrary, ObjectModel, Split};
+use crate::synth::model::{ModelLibrary, ObjectModel, Split, MAX_LID_TURN_DEG};
 use crate::synth::noise::{check_probability, InitNoise, MaskNoise, SensorNoise};
 use crate::synth::render::{self, split_label, Placed, Plane, Render, Viewport};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
@@ -68,6 +68,11 @@ pub struct SceneConfig {
     pub min_points: usize,
     /// The seed of everything random.
     pub seed: u64,
+    /// Lid turns (degrees, see [`ObjectModel::with_lid_turned`]) that make more laptops of
+    /// each laptop: an object drawn is one of its instance's lid angles (its own or one of
+    /// these), so the categories keep their shares. Empty: the instances as they are.
+    #[serde(default)]
+    pub laptop_lid_deg: Vec<f64>,
 }
 
 impl Default for SceneConfig {
@@ -88,6 +93,7 @@ impl Default for SceneConfig {
             max_points: 2000,
             min_points: 50,
             seed: 0,
+            laptop_lid_deg: Vec::new(),
         }
     }
 }
@@ -175,6 +181,12 @@ impl SceneConfig {
             }
         }
         self.init.validate().map_err(SceneError::Config)?;
+        if self.laptop_lid_deg.len() > 16 {
+            return bad(format!("{} laptop lid turns; at most 16", self.laptop_lid_deg.len()));
+        }
+        if let Some(d) = self.laptop_lid_deg.iter().find(|d| !(d.is_finite() && d.abs() <= MAX_LID_TURN_DEG)) {
+            return bad(format!("laptop lid turn {d}° must be within ±{MAX_LID_TURN_DEG}°"));
+        }
         if self.max_points == 0 || self.min_points > self.max_points || self.max_points > 1_000_000 {
             return bad(format!(
                 "cloud points {}..={} must satisfy min <= max, 1 <= max <= 1000000",
@@ -238,17 +250,32 @@ pub struct Observation {
 pub struct SceneGenerator {
     config: SceneConfig,
     models: Vec<ObjectModel>,
+    /// Per instance of the split, the indices in `models` of its variants (itself first).
+    instances: Vec<Vec<usize>>,
 }
 
 impl SceneGenerator {
     /// Takes the config's split from `library`; refuses a bad config or an empty split.
     pub fn new(library: &ModelLibrary, config: SceneConfig) -> Result<SceneGenerator, SceneError> {
         config.validate()?;
-        let models: Vec<ObjectModel> = library.split(config.split).into_iter().cloned().collect();
-        if models.is_empty() {
+        let split: Vec<ObjectModel> = library.split(config.split).into_iter().cloned().collect();
+        if split.is_empty() {
             return Err(SceneError::EmptySplit(config.split));
         }
-        Ok(SceneGenerator { config, models })
+        let mut models = Vec::new();
+        let mut instances = Vec::new();
+        for m in split {
+            let turns = if m.category == Category::Laptop { config.laptop_lid_deg.as_slice() } else { &[] };
+            let variants = turns
+                .iter()
+                .map(|&d| m.with_lid_turned(d).map_err(|e| SceneError::Config(e.to_string())))
+                .collect::<Result<Vec<_>, _>>()?;
+            let first = models.len();
+            models.push(m);
+            models.extend(variants);
+            instances.push((first..models.len()).collect());
+        }
+        Ok(SceneGenerator { config, models, instances })
     }
 
     /// The configuration.
@@ -276,11 +303,21 @@ impl SceneGenerator {
     pub(crate) fn place<R: Rng + ?Sized>(&self, rng: &mut R) -> Vec<WorldObject> {
         let cfg = &self.config;
         let wanted = rng.random_range(cfg.objects_min..=cfg.objects_max);
-        let picks: Vec<usize> = if wanted <= self.models.len() {
-            rand::seq::index::sample(rng, self.models.len(), wanted).into_vec()
+        let n = self.instances.len();
+        let instances: Vec<usize> = if wanted <= n {
+            rand::seq::index::sample(rng, n, wanted).into_vec()
         } else {
-            (0..wanted).map(|_| rng.random_range(0..self.models.len())).collect()
+            (0..wanted).map(|_| rng.random_range(0..n)).collect()
         };
+        // A variant is drawn only where there is a choice, so a config without variants
+        // draws exactly the frames it always drew.
+        let picks: Vec<usize> = instances
+            .into_iter()
+            .map(|i| match self.instances[i].as_slice() {
+                [only] => *only,
+                variants => variants[rng.random_range(0..variants.len())],
+            })
+            .collect();
         let mut placed_world: Vec<WorldObject> = Vec::new();
         for mi in picks {
             let m = &self.models[mi];
