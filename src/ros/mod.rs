@@ -10,6 +10,7 @@ pub mod args;
 pub mod bench;
 pub mod context;
 pub mod engine;
+pub mod goodbye;
 pub mod graph;
 pub mod logging;
 pub mod node;

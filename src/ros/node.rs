@@ -293,7 +293,7 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
     // Discovery sends the removals from its own thread; give it a moment before the
     // participant stops (see launch_notes.md, "Shutdown").
     tokio::time::sleep(SHUTDOWN_FLUSH).await;
-    drop(context);
+    crate::ros::goodbye::leave(context, &env);
     Ok(())
 }
 

@@ -8,8 +8,8 @@ publisher warned about, never counted as a match; parameters got, set, refused a
 described, with /parameter_events; /diagnostics and markers with the default and the
 sensor-data QoS; a frame published by rclpy (CameraInfo, ObjectCloudArray,
 Detection3DArray from the input bag) coming back on /georef/refined and /georef/status
-equal to what `georef replay` wrote for the same bag; after SIGTERM, the node and its
-the node gone from rclpy's graph within 2 s (its endpoints: see launch_notes.md).
+equal to what `georef replay` wrote for the same bag; after SIGTERM, the node, its
+topics' endpoints and its services gone from rclpy's graph within 2 s.
 
 Needs the ROS 2 venv and workspace of tests/ros2/setup.sh (source tests/ros2/env.sh).
 Usage: ros2_interop.py GEOREF MODEL INPUT.mcap REPLAYED.mcap LOGFILE
@@ -274,10 +274,11 @@ def run(n, proc):
         return left
     check(spin_until(n, lambda: (NODE, "/") not in n.get_node_names_and_namespaces(), 2.0),
           f"the node is gone from rclpy's graph {time.monotonic() - stopped:.2f} s after the exit")
-    # Known limit (launch_notes.md, "Shutdown"): Fast DDS keeps RustDDS's endpoints until
-    # the participant's lease ends, although their SEDP disposes are on the wire.
-    spin_until(n, lambda: not endpoints_left(), 2.0)
-    print(f"info endpoints still listed {time.monotonic() - stopped:.2f} s after the exit: {endpoints_left()}")
+    # Without the node's own participant goodbye (src/ros/goodbye.rs) Fast DDS kept these
+    # until the participant's lease ended, 50 s later.
+    check(spin_until(n, lambda: not endpoints_left(), 2.0),
+          f"the node's endpoints and services are gone {time.monotonic() - stopped:.2f} s after the exit "
+          f"(still listed: {endpoints_left()})")
     check("Cannot remove" not in log_text() and "Disconnected" not in log_text(),
           "no endpoint outlived the participant at shutdown")
 
