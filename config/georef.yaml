@@ -17,7 +17,8 @@ georef_refiner:
     seed: 0
     tracking: false            # refine clouds without detection from their id's last pose
     track_max_age_ms: 500      # a track older than this is lost (TRACK_LOST)
-    track_min_fit: 0.5         # fit inlier fraction under this ends a track (TRACK_LOST)
+    track_min_fit: 0.25        # fit inlier fraction under this ends a track (TRACK_LOST)
+    track_iterations: 1        # refinement steps of a cloud seeded from its track
     priors:
       bottle: config/priors/bottle.ply
       bowl: config/priors/bowl.ply

@@ -188,9 +188,10 @@ impl Run<'_> {
             let mut results = match (&frame.camera, frame.detections.is_empty()) {
                 (Some(camera), false) => {
                     let start = Instant::now();
-                    let r =
-                        self.refiner
-                            .refine_batch(camera, &frame.detections, &self.options.refine);
+                    let r = match &self.tracker {
+                        Some(t) => t.refine(&*self.refiner, camera, &frame.detections, &plan, &self.options.refine, usize::MAX),
+                        None => self.refiner.refine_batch(camera, &frame.detections, &self.options.refine),
+                    };
                     self.summary.frames_refined += 1;
                     (r, start.elapsed())
                 }

@@ -29,7 +29,8 @@ use crate::geometry::PoseEstimate;
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::georef_msgs::SOURCE_TRACK;
 use crate::msgs::pointcloud::decode_xyz;
-use crate::refine::{Detection, RefineError, Refinement};
+use crate::geometry::Camera;
+use crate::refine::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::status::StatusCode;
 use std::collections::HashMap;
 use std::time::Duration;
@@ -42,11 +43,15 @@ pub struct TrackerConfig {
     /// A refinement whose fit inlier fraction is below this ends (or does not start)
     /// its id's track; 0 keeps every track.
     pub min_fit: f64,
+    /// Refinement steps of a cloud seeded from its track. One step from the last refined
+    /// pose is GeoReF's tracking step; more drift, where the model's fixed point is off
+    /// (docs/training.md), and cost as much again each (README, "Tracking").
+    pub iterations: usize,
 }
 
 impl Default for TrackerConfig {
     fn default() -> Self {
-        TrackerConfig { max_age: Duration::from_millis(500), min_fit: 0.5 }
+        TrackerConfig { max_age: Duration::from_millis(500), min_fit: 0.25, iterations: 1 }
     }
 }
 
@@ -105,6 +110,32 @@ impl Tracker {
     /// Ends every track (tracking switched off).
     pub fn clear(&mut self) {
         self.tracks.clear();
+    }
+
+    /// Refines a frame's detections after [`Tracker::seed`]: the frame's own with
+    /// `options.iterations` steps, the clouds seeded from tracks with
+    /// [`TrackerConfig::iterations`], each group in network calls of at most `max_batch`
+    /// (the sampling seed of a detection is its index within its call, so the node and
+    /// `georef replay` must split alike). Results come in the detections' order.
+    pub fn refine<R: PoseRefiner + ?Sized>(
+        &self,
+        refiner: &R,
+        camera: &Camera,
+        detections: &[Detection],
+        plan: &TrackPlan,
+        options: &RefineOptions,
+        max_batch: usize,
+    ) -> Vec<Result<Refinement, RefineError>> {
+        // Seeded detections come after the frame's own.
+        let own = detections.iter().position(|d| plan.tracked.contains_key(&d.id)).unwrap_or(detections.len());
+        let tracked = RefineOptions { iterations: self.config.iterations, ..*options };
+        let mut out = Vec::with_capacity(detections.len());
+        for (group, opts) in [(&detections[..own], options), (&detections[own..], &tracked)] {
+            for chunk in group.chunks(max_batch.max(1)) {
+                out.extend(refiner.refine_batch(camera, chunk, opts));
+            }
+        }
+        out
     }
 
     /// Before refining: turns the frame's clouds without detection that have a track
@@ -316,7 +347,7 @@ mod tests {
 
     #[test]
     fn a_track_is_refined_from_its_last_pose_lost_with_its_cloud_and_reseeded() {
-        let mut t = Tracker::new(TrackerConfig { max_age: Duration::from_millis(100), min_fit: 0.5 });
+        let mut t = Tracker::new(TrackerConfig { max_age: Duration::from_millis(100), min_fit: 0.5, iterations: 1 });
         let (_, out) = step(&mut t, frame(0, &[("a", 0.10), ("b", -0.1)], &[]), 0.9);
         assert_eq!(status(&out, "a").init_source, SOURCE_DETECTION);
         assert_eq!(t.len(), 2);
@@ -354,7 +385,7 @@ mod tests {
 
     #[test]
     fn tracks_age_out_and_end_on_a_poor_fit() {
-        let mut t = Tracker::new(TrackerConfig { max_age: Duration::from_millis(100), min_fit: 0.5 });
+        let mut t = Tracker::new(TrackerConfig { max_age: Duration::from_millis(100), min_fit: 0.5, iterations: 1 });
         step(&mut t, frame(0, &[("a", 0.0), ("b", 0.1)], &[]), 0.9);
         // An incomplete frame moves nothing.
         let mut incomplete = frame(33, &[], &[]);

@@ -106,7 +106,7 @@ fn tracks_between_detections_lose_a_cut_cloud_and_reseed_it() {
     let options = ReplayOptions {
         refine: RefineOptions { iterations: 2, seed: 0 },
         max_pending: 8,
-        tracking: Some(TrackerConfig { max_age: Duration::from_millis(500), min_fit: 0.0 }),
+        tracking: Some(TrackerConfig { max_age: Duration::from_millis(500), min_fit: 0.0, iterations: 1 }),
     };
     let summary = replay(&input, &output, &refiner(), &options, &mut |_, _| {}).unwrap();
     assert!(summary.count(StatusCode::TrackLost) >= 1, "{}", summary.report());
@@ -125,7 +125,8 @@ fn tracks_between_detections_lose_a_cut_cloud_and_reseed_it() {
             // An object occluded or out of view for a frame ends its track like the cut one.
             if st.code == ok {
                 assert_eq!((st.init_source, st.frames_since_detection), (source, since), "frame {i} {id}: {st:?}");
-                assert_eq!(st.iterations, 2);
+                // A detection gets `iterations` steps, a tracked cloud the tracker's one.
+                assert_eq!(st.iterations, if since == 0 { 2 } else { 1 }, "frame {i} {id}");
                 refined += 1;
             }
         }

@@ -135,8 +135,11 @@ pub struct Args {
     #[arg(long, default_value_t = 500, requires = "tracking")]
     pub track_max_age_ms: u64,
     /// With --tracking: a fit inlier fraction under this ends a track.
-    #[arg(long, default_value_t = 0.5, requires = "tracking")]
+    #[arg(long, default_value_t = 0.25, requires = "tracking")]
     pub track_min_fit: f64,
+    /// With --tracking: refinement steps of a cloud seeded from its track.
+    #[arg(long, default_value_t = 1, requires = "tracking", value_parser = clap::value_parser!(u32).range(1..=10))]
+    pub track_iterations: u32,
     /// The refiner.
     #[command(flatten)]
     pub refiner: RefinerArgs,
@@ -164,6 +167,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         tracking: args.tracking.then_some(TrackerConfig {
             max_age: std::time::Duration::from_millis(args.track_max_age_ms),
             min_fit: args.track_min_fit,
+            iterations: args.track_iterations as usize,
         }),
     };
     let bar = ProgressBar::new(0);

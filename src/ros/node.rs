@@ -16,7 +16,7 @@ use crate::frame::{frame_outputs, Frame, Pairer};
 use crate::track::{TrackPlan, Tracker};
 use crate::msgs::builtin_interfaces::Time;
 use crate::msgs::RosMessage;
-use crate::refine::{PoseRefiner, RefineOptions};
+use crate::refine::RefineOptions;
 use crate::status::StatusCode;
 use crate::ros::args::{resolve_topic, RosArgs};
 use crate::ros::context::DdsEnv;
@@ -528,14 +528,10 @@ fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &Sha
             tracker.clear();
             TrackPlan::default()
         };
-        let mut results = Vec::with_capacity(p.frame.detections.len());
+        let mut results = Vec::new();
         if let Some(camera) = &p.frame.camera {
             let r = refiner.read().unwrap_or_else(|e| e.into_inner());
-            // One batch per frame, split only beyond max_batch (the sampling seed of a
-            // detection depends on its index in the batch, as in `georef replay`).
-            for chunk in p.frame.detections.chunks(settings.max_batch.max(1)) {
-                results.extend(r.refine_batch(camera, chunk, &options));
-            }
+            results = tracker.refine(&*r, camera, &p.frame.detections, &plan, &options, settings.max_batch);
         }
         if settings.tracking {
             tracker.update(&p.frame, &plan, &mut results);

@@ -133,7 +133,9 @@ impl ParamTable {
             spec("track_max_age_ms", "A track whose last refined pose is older than this (header stamps) is lost.",
                 Kind::Integer { min: 1, max: 60_000 }, false, Integer(500)),
             spec("track_min_fit", "A refinement whose fit inlier fraction is under this ends its id's track (TRACK_LOST); 0 keeps every track.",
-                Kind::Double { min: 0.0, max: 1.0 }, false, Double(0.5)),
+                Kind::Double { min: 0.0, max: 1.0 }, false, Double(0.25)),
+            spec("track_iterations", "Refinement steps of a cloud seeded from its track (1: GeoReF's tracking step).",
+                Kind::Integer { min: 1, max: 10 }, false, Integer(1)),
         ];
         for c in Category::ALL {
             specs.push(spec(
@@ -253,6 +255,7 @@ impl ParamTable {
             tracker: crate::track::TrackerConfig {
                 max_age: Duration::from_millis(int("track_max_age_ms") as u64),
                 min_fit: double("track_min_fit"),
+                iterations: int("track_iterations") as usize,
             },
         }
     }
@@ -343,11 +346,14 @@ mod tests {
         assert!(t.set("track_min_fit", ParameterValue::Double(1.5)).is_err());
         t.set("tracking", ParameterValue::Boolean(true)).unwrap();
         t.set("track_max_age_ms", ParameterValue::Integer(250)).unwrap();
-        t.set("track_min_fit", ParameterValue::Double(0.25)).unwrap();
+        assert_eq!((s.tracker.min_fit, s.tracker.iterations), (0.25, 1));
+        assert!(t.set("track_iterations", ParameterValue::Integer(0)).is_err());
+        t.set("track_min_fit", ParameterValue::Double(0.4)).unwrap();
+        t.set("track_iterations", ParameterValue::Integer(2)).unwrap();
         let s = t.settings();
         assert!(s.tracking);
         assert_eq!(s.tracker.max_age, Duration::from_millis(250));
-        assert_eq!(s.tracker.min_fit, 0.25);
+        assert_eq!((s.tracker.min_fit, s.tracker.iterations), (0.4, 2));
         t.set("iterations", ParameterValue::Integer(2)).unwrap();
         t.set("frame_policy", ParameterValue::String("all".into())).unwrap();
         t.set_initial("input_qos", ParameterValue::String("sensor_data".into())).unwrap();
