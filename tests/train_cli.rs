@@ -40,6 +40,7 @@ fn a_run_keeps_its_checkpoints_resumes_longer_and_a_kept_checkpoint_refines_a_ba
     let run_s = run.to_str().unwrap();
     let drive = [
         "--pool-frames", "2", "--held-out-frames", "1", "--checkpoint-every", "2", "--log-every", "1", "--keep-checkpoints",
+        "--laptop-lid-deg=-10,12",
     ];
     let mut first = vec![
         "train", "--out", run_s, "--batch", "2", "--iterations", "4", "--steps", "2", "--step-warmup", "0", "--warmup", "1",
@@ -55,6 +56,15 @@ fn a_run_keeps_its_checkpoints_resumes_longer_and_a_kept_checkpoint_refines_a_ba
     }
     assert_eq!(iteration(&run.join("last")), 4);
     assert_eq!(logged(&run, "eval"), [2, 4]);
+
+    // A lid turn past the hinge's range is refused before anything trains.
+    let bad_run = dir.join("bad");
+    let mut bad = first.clone();
+    bad[2] = bad_run.to_str().unwrap();
+    *bad.iter_mut().find(|a| a.starts_with("--laptop-lid-deg")).unwrap() = "--laptop-lid-deg=50";
+    let refused = georef(&bad, dir);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("laptop lid turn 50"), "{}", String::from_utf8_lossy(&refused.stderr));
 
     // A second start on the same directory is refused rather than overwriting the run.
     let again = georef(&first, dir);
