@@ -311,7 +311,9 @@ impl Run<'_> {
         if annotated.is_empty() {
             return None;
         }
-        let iterations = self.options.refine.iterations;
+        // A chained refiner (`georef+icp`) takes more steps than `iterations`.
+        let longest = annotated.iter().flat_map(|(_, e, _)| e.trajectories.values().map(|t| t.len().saturating_sub(1))).max();
+        let iterations = longest.unwrap_or(0).max(self.options.refine.iterations);
         let mut rows = Vec::with_capacity(iterations + 1);
         for step in 0..=iterations {
             let frames: Vec<FrameEval> = annotated

@@ -6,6 +6,7 @@ use georef::geometry::Category;
 use georef::icp::{IcpConfig, IcpRefiner};
 use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
+use georef::refine::chain::Chain;
 use georef::refine::select::KeepBestFit;
 use georef::refine::{GeoRefRefiner, PoseRefiner, RefineOptions};
 use georef::replay::{replay, ReplayOptions};
@@ -20,6 +21,9 @@ pub enum Method {
     Georef,
     /// The ICP baseline.
     Icp,
+    /// GeoReF's iterations, then 4 ICP steps from its result (`refine::chain`).
+    #[value(name = "georef+icp")]
+    GeorefIcp,
 }
 
 /// Where the refiner comes from: shared by the subcommands that refine.
@@ -46,6 +50,9 @@ pub struct RefinerArgs {
     #[arg(long, value_name = "MARGIN")]
     pub keep_best_fit: Option<f32>,
 }
+
+/// ICP steps after GeoReF's in `--method georef+icp` (as many as the ICP baseline's).
+const HYBRID_ICP_STEPS: usize = 4;
 
 /// The default weights path, relative to the crate (the shipped model).
 fn shipped_model() -> PathBuf {
@@ -80,9 +87,17 @@ impl RefinerArgs {
     }
 
     fn build_method(&self, priors: Priors) -> anyhow::Result<Box<dyn PoseRefiner>> {
-        if self.method == Method::Icp {
-            return Ok(Box::new(IcpRefiner::new(&priors, IcpConfig::default())));
-        }
+        Ok(match self.method {
+            Method::Icp => Box::new(IcpRefiner::new(&priors, IcpConfig::default())),
+            Method::Georef => Box::new(self.georef(priors)?),
+            Method::GeorefIcp => {
+                let icp = IcpRefiner::new(&priors, IcpConfig::default());
+                Box::new(Chain::new(self.georef(priors)?, icp, HYBRID_ICP_STEPS))
+            }
+        })
+    }
+
+    fn georef(&self, priors: Priors) -> anyhow::Result<GeoRefRefiner> {
         let device = Device::Cpu;
         let model = if self.random_weights {
             GeoRef::from_varmap(&Config::paper(), &candle_nn::VarMap::new(), &device)
@@ -104,7 +119,7 @@ impl RefinerArgs {
             GeoRef::load(&cfg, &path, &device)
                 .with_context(|| format!("loading {}", path.display()))?
         };
-        Ok(Box::new(GeoRefRefiner::new(model, priors, device)))
+        Ok(GeoRefRefiner::new(model, priors, device))
     }
 }
 
