@@ -54,6 +54,23 @@ fn check(weights: &str) {
     }
 }
 
+// The bf16 products of `CpuMode::Amx` (8 significant bits per input, f32 sums): its
+// stated tolerances (docs/speed.md), about twice the fixture's largest deviations
+// (features 1.9e-2, rot6d/dt 8.4e-4, rotation 3.2e-4, translation 7.7e-6, size 5.5e-6
+// after 4 steps), against 2e-2, 1e-4 and 1e-5 for the f32 levels.
+const BF16_FEATURES: f64 = 4e-2;
+const BF16_ROTATION: f64 = 2e-3;
+const BF16_TRANSLATION: f64 = 2e-5;
+
+#[test]
+fn parity_in_bf16_on_amx_tiles() {
+    if !CpuMode::Amx.is_supported() {
+        eprintln!("no AMX-BF16 on this CPU: the bf16 mode cannot run here");
+        return;
+    }
+    check_mode("weights.safetensors", CpuMode::Amx);
+}
+
 fn check_mode(weights: &str, mode: CpuMode) {
     let cfg = Config::paper();
     let mut model = GeoRef::load(&cfg, &Path::new(FIXTURE).join(weights), &Device::Cpu).unwrap();
@@ -78,18 +95,22 @@ fn check_mode(weights: &str, mode: CpuMode) {
     let (heads, features) = refiner.first_step_features(&fixture.inputs).unwrap();
     let feature_dev = fixture.feature_deviations(&features).unwrap();
     assert_eq!(feature_dev.len(), 4);
+    let bf16 = mode == CpuMode::Amx;
     for d in &feature_dev {
         eprintln!("{weights}: {} (relative): {:.3e}", d.quantity, d.max_abs);
-        assert!(d.max_abs <= 2e-2, "{weights}: {} {}", d.quantity, d.max_abs);
+        let tolerance = if bf16 { BF16_FEATURES } else { 2e-2 };
+        assert!(d.max_abs <= tolerance, "{weights}: {} {}", d.quantity, d.max_abs);
     }
     for (h, r) in heads.iter().zip(&results) {
         assert_eq!(*h, r.heads[0], "the features call runs the same step 1");
     }
     for d in &deviations {
-        let tolerance = match d.quantity {
-            "rotation" | "rot6d" | "dt" => 1e-4,
-            "translation" | "size" | "ds" => 1e-5,
-            other => panic!("unexpected quantity {other}"),
+        let tolerance = match (d.quantity, bf16) {
+            ("rotation" | "rot6d" | "dt", false) => 1e-4,
+            ("translation" | "size" | "ds", false) => 1e-5,
+            ("rotation" | "rot6d" | "dt", true) => BF16_ROTATION,
+            ("translation" | "size" | "ds", true) => BF16_TRANSLATION,
+            (other, _) => panic!("unexpected quantity {other}"),
         };
         eprintln!("{weights}: {} step {}: {:.3e}", d.quantity, d.iteration, d.max_abs);
         assert!(d.max_abs <= tolerance, "{weights}: {} at step {}: {} > {tolerance}", d.quantity, d.iteration, d.max_abs);

@@ -11,8 +11,9 @@ use std::fmt;
 use std::str::FromStr;
 use std::sync::OnceLock;
 
-/// The environment variable that forces the default mode: `avx512`, `avx2`, `portable`
-/// or `auto` (the best the CPU has; also the default when it is unset).
+/// The environment variable that forces the default mode: `avx512`, `avx2`, `portable`,
+/// `amx` (bf16 products) or `auto` (the best f32 level the CPU has; also the default
+/// when it is unset).
 pub const CPU_MODE_ENV: &str = "GEOREF_CPU";
 
 /// A kernel dispatch level.
@@ -25,13 +26,18 @@ pub enum CpuMode {
     /// No x86 intrinsics: gemm's scalar micro-kernels and plain loops, compiled for the
     /// baseline target (the code an ARM board runs, minus NEON's vector units).
     Portable,
+    /// Reduced precision: matrix products in bf16 on AMX tiles (f32 accumulation,
+    /// [`crate::model::amx`]), every other kernel as `Avx512`. Not among [`CpuMode::ALL`]
+    /// (the f32 levels) and never chosen by default: it changes results (docs/speed.md
+    /// gives its tolerances and what it does to the metrics).
+    Amx,
 }
 
 /// Why a mode cannot be used.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum CpuModeError {
     /// The name is none of the modes.
-    #[error("unknown CPU mode {0:?}: expected avx512, avx2, portable or auto")]
+    #[error("unknown CPU mode {0:?}: expected avx512, avx2, portable, amx or auto")]
     Unknown(String),
     /// The CPU lacks the instructions the mode needs.
     #[error("this CPU cannot run the {0} kernels")]
@@ -51,6 +57,7 @@ impl CpuMode {
             CpuMode::Avx512 => "avx512",
             CpuMode::Avx2 => "avx2",
             CpuMode::Portable => "portable",
+            CpuMode::Amx => "amx",
         }
     }
 
@@ -64,6 +71,7 @@ impl CpuMode {
             #[cfg(not(target_arch = "x86_64"))]
             CpuMode::Avx512 | CpuMode::Avx2 => false,
             CpuMode::Portable => true,
+            CpuMode::Amx => crate::model::amx::available(),
         }
     }
 
@@ -125,6 +133,7 @@ impl FromStr for CpuMode {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Self::ALL
             .into_iter()
+            .chain([CpuMode::Amx])
             .find(|m| m.name().eq_ignore_ascii_case(s))
             .ok_or_else(|| CpuModeError::Unknown(s.to_string()))
     }

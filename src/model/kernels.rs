@@ -54,6 +54,9 @@ impl<'a> MatMut<'a> {
     }
 }
 
+/// Products smaller than this (m·n·k) run in f32 even in [`CpuMode::Amx`].
+const AMX_MIN_PRODUCT: usize = 32 * 32 * 32;
+
 /// `dst = a · b`, or `dst += a · b` when `accumulate`; multi-threaded for large products.
 pub fn gemm(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
     let par = if dst.rows * dst.cols * a.cols >= 1 << 18 {
@@ -76,6 +79,15 @@ fn gemm_with(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: 
                 dst.data[r * dst.rs as usize..r * dst.rs as usize + n].fill(0.0);
             }
         }
+        return;
+    }
+    // Tiny products (the heads' last rows) stay in f32: a 32×32 tile block would be
+    // mostly padding.
+    if cpu == CpuMode::Amx && m * n * k >= AMX_MIN_PRODUCT {
+        let parallel = !matches!(par, gemm::Parallelism::None);
+        let av = super::amx::Strided { data: a.data, rs: a.rs as usize, cs: a.cs as usize };
+        let bv = super::amx::Strided { data: b.data, rs: b.rs as usize, cs: b.cs as usize };
+        super::amx::gemm(m, n, k, av, bv, dst.data, dst.rs as usize, accumulate, parallel);
         return;
     }
     let p = RawGemm {
@@ -190,7 +202,7 @@ impl RawGemm {
         };
         match cpu {
             #[cfg(target_arch = "x86_64")]
-            CpuMode::Avx512 => gemm_at_level!(p, par, gemm_common::simd::V4, gemm_f32::microkernel::avx512f::f32, 16),
+            CpuMode::Avx512 | CpuMode::Amx => gemm_at_level!(p, par, gemm_common::simd::V4, gemm_f32::microkernel::avx512f::f32, 16),
             #[cfg(target_arch = "x86_64")]
             CpuMode::Avx2 => gemm_at_level!(p, par, gemm_common::simd::V3, gemm_f32::microkernel::fma::f32, 8),
             _ => gemm_at_level!(p, par, gemm_common::simd::Scalar, gemm_f32::microkernel::scalar::f32, 1),
@@ -258,7 +270,7 @@ fn hs_row(cpu: CpuMode, g: Graph<'_>, i: usize, dirs: &[f32], c: usize, s: usize
     match cpu {
         // SAFETY: a mode is only ever chosen after checking the CPU supports it.
         #[cfg(target_arch = "x86_64")]
-        CpuMode::Avx512 => unsafe { hs_row_avx512(g, i, dirs, c, s, y, acc, out) },
+        CpuMode::Avx512 | CpuMode::Amx => unsafe { hs_row_avx512(g, i, dirs, c, s, y, acc, out) },
         // SAFETY: as above, AVX2 and FMA.
         #[cfg(target_arch = "x86_64")]
         CpuMode::Avx2 => unsafe { hs_row_avx2(g, i, dirs, c, s, y, acc, out) },
@@ -434,7 +446,7 @@ fn gelu_affine_row(cpu: CpuMode, row: &mut [f32], affine: &[(f32, f32)]) {
     match cpu {
         // SAFETY: a mode is only ever chosen after checking the CPU supports it.
         #[cfg(target_arch = "x86_64")]
-        CpuMode::Avx512 => unsafe { gelu_affine_row_avx512(row, affine) },
+        CpuMode::Avx512 | CpuMode::Amx => unsafe { gelu_affine_row_avx512(row, affine) },
         // SAFETY: as above, AVX2 and FMA.
         #[cfg(target_arch = "x86_64")]
         CpuMode::Avx2 => unsafe { gelu_affine_row_avx2(row, affine) },

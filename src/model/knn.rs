@@ -64,7 +64,7 @@ fn select_k(cpu: CpuMode, dist: &[f32], skip: usize, out: &mut [u32]) {
     match cpu {
         // SAFETY: a mode is only ever chosen after checking the CPU supports it.
         #[cfg(target_arch = "x86_64")]
-        CpuMode::Avx512 => unsafe { select_k_avx512(dist, skip, out) },
+        CpuMode::Avx512 | CpuMode::Amx => unsafe { select_k_avx512(dist, skip, out) },
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
         CpuMode::Avx2 => unsafe { select_k_avx2(dist, skip, out) },

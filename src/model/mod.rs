@@ -5,6 +5,7 @@
 //! [`GeoRef::forward`], fused CPU kernels on row-major buffers with every cloud of the
 //! batch stacked so that each 1x1 conv is one gemm.
 
+pub mod amx;
 mod config;
 mod conv;
 mod cpu;
