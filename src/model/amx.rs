@@ -87,38 +87,88 @@ pub struct Strided<'a> {
     pub cs: usize,
 }
 
+/// A right-hand matrix (k × n) rounded to bf16 and laid out as the tile instruction
+/// reads it: pair-row r holds (b[2r][j], b[2r+1][j]) for every column j, zero-padded to
+/// whole tiles. Packing a layer's weights once saves repacking them on every call.
+pub struct PackedB {
+    k: usize,
+    n: usize,
+    np: usize,
+    kp: usize,
+    data: Vec<u16>,
+}
+
+impl PackedB {
+    /// Packs `b` (k × n).
+    ///
+    /// # Panics
+    /// If the view is smaller than its shape.
+    pub fn new(b: Strided<'_>, k: usize, n: usize) -> PackedB {
+        assert!(fits(b, k, n), "gemm view exceeds its buffer");
+        let (np, kp) = (round_up(n.max(1), BLOCK), round_up(k.max(1), DEPTH));
+        let mut data = vec![0u16; kp * np];
+        data.par_chunks_mut(2 * np).enumerate().for_each(|(r, row)| {
+            for p in 0..2 {
+                let kk = 2 * r + p;
+                if kk >= k {
+                    break;
+                }
+                for j in 0..n {
+                    row[2 * j + p] = bf16(b.data[kk * b.rs + j * b.cs]);
+                }
+            }
+        });
+        PackedB { k, n, np, kp, data }
+    }
+
+    /// Rows (the product's depth).
+    pub fn rows(&self) -> usize {
+        self.k
+    }
+
+    /// Columns.
+    pub fn cols(&self) -> usize {
+        self.n
+    }
+}
+
+fn fits(v: Strided<'_>, rows: usize, cols: usize) -> bool {
+    rows == 0 || cols == 0 || (rows - 1) * v.rs + (cols - 1) * v.cs < v.data.len()
+}
+
 /// `dst (m×n, row stride dst_rs) = a (m×k) · b (k×n)`, or `+=` with `accumulate`.
 ///
 /// # Panics
 /// If [`available`] is false, or a view is smaller than its shape.
 pub fn gemm(m: usize, n: usize, k: usize, a: Strided<'_>, b: Strided<'_>, dst: &mut [f32], dst_rs: usize, accumulate: bool, parallel: bool) {
+    gemm_packed(m, a, &PackedB::new(b, k, n), dst, dst_rs, accumulate, parallel)
+}
+
+/// `dst (m×n) = a (m×k) · b`, or `+=` with `accumulate`, `b` packed beforehand.
+///
+/// # Panics
+/// If [`available`] is false, or a view is smaller than its shape.
+pub fn gemm_packed(m: usize, a: Strided<'_>, b: &PackedB, dst: &mut [f32], dst_rs: usize, accumulate: bool, parallel: bool) {
     assert!(available(), "AMX-BF16 is not available");
+    let (n, k, np, kp) = (b.n, b.k, b.np, b.kp);
     if m == 0 || n == 0 {
         return;
     }
-    let at = |v: Strided<'_>, rows: usize, cols: usize| rows == 0 || cols == 0 || (rows - 1) * v.rs + (cols - 1) * v.cs < v.data.len();
-    assert!(at(a, m, k) && at(b, k, n), "gemm view exceeds its buffer");
+    assert!(fits(a, m, k), "gemm view exceeds its buffer");
     assert!((m - 1) * dst_rs + n <= dst.len() && dst_rs >= n, "gemm destination exceeds its buffer");
-    let (mp, np, kp) = (round_up(m, BLOCK), round_up(n, BLOCK), round_up(k.max(1), DEPTH));
-    // A row-major (mp × kp); B in pairs: row r holds (b[2r][j], b[2r+1][j]) for every j.
+    let mp = round_up(m, BLOCK);
     let mut ap = vec![0u16; mp * kp];
-    ap.par_chunks_mut(kp).take(m).enumerate().for_each(|(i, row)| {
+    let pack_row = |(i, row): (usize, &mut [u16])| {
         for (p, v) in row[..k].iter_mut().enumerate() {
             *v = bf16(a.data[i * a.rs + p * a.cs]);
         }
-    });
-    let mut bp = vec![0u16; kp * np];
-    bp.par_chunks_mut(2 * np).enumerate().for_each(|(r, row)| {
-        for p in 0..2 {
-            let kk = 2 * r + p;
-            if kk >= k {
-                break;
-            }
-            for j in 0..n {
-                row[2 * j + p] = bf16(b.data[kk * b.rs + j * b.cs]);
-            }
-        }
-    });
+    };
+    if parallel {
+        ap.par_chunks_mut(kp).take(m).enumerate().for_each(pack_row);
+    } else {
+        ap.chunks_mut(kp).take(m).enumerate().for_each(pack_row);
+    }
+    let bp = &b.data;
     let blocks_n = np / BLOCK;
     let run = |(bi, rows): (usize, &mut [f32])| {
         let mut tile = [0f32; BLOCK * BLOCK];

@@ -3,6 +3,7 @@
 //! 1x1 conv is one gemm, the HS-layer graph operations run fused per point, and each
 //! head's broadcast global feature is folded into a per-cloud bias.
 
+use super::amx;
 use super::config::Config;
 use super::conv::Pointwise;
 use super::cpu::CpuMode;
@@ -14,6 +15,7 @@ use super::lat::identity_flat;
 use super::net::Net;
 use candle_core::Result;
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// Rows per block when a conv's output is only needed max-pooled: the block stays in cache.
 const POOL_BLOCK: usize = 128;
@@ -24,6 +26,8 @@ struct Dense {
     bias: Option<Vec<f32>>,
     c_in: usize,
     c_out: usize,
+    /// The weight in bf16 tiles, packed on first use in [`CpuMode::Amx`].
+    packed: OnceLock<amx::PackedB>,
 }
 
 impl Dense {
@@ -33,11 +37,40 @@ impl Dense {
             bias: p.bias().map(|b| b.to_vec1()).transpose()?,
             c_in: p.c_in(),
             c_out: p.c_out(),
+            packed: OnceLock::new(),
         })
     }
 
     fn apply(&self, cpu: CpuMode, x: &[f32], rows: usize, relu: bool) -> Vec<f32> {
-        kernels::linear(cpu, x, rows, self.c_in, &self.wt, self.bias.as_deref(), self.c_out, relu)
+        if cpu != CpuMode::Amx {
+            return kernels::linear(cpu, x, rows, self.c_in, &self.wt, self.bias.as_deref(), self.c_out, relu);
+        }
+        let mut y = vec![0f32; rows * self.c_out];
+        if let Some(b) = &self.bias {
+            y.par_chunks_mut(self.c_out).for_each(|r| r.copy_from_slice(b));
+        }
+        let parallel = rows * self.c_out * self.c_in >= kernels::PARALLEL_PRODUCT;
+        self.product(cpu, &mut y, x, rows, self.bias.is_some(), parallel);
+        if relu {
+            kernels::relu_inplace(&mut y);
+        }
+        y
+    }
+
+    /// `dst (rows × out) = x · W` (`+=` with `accumulate`), on one thread unless `parallel`.
+    fn product(&self, cpu: CpuMode, dst: &mut [f32], x: &[f32], rows: usize, accumulate: bool, parallel: bool) {
+        if cpu == CpuMode::Amx && rows * self.c_in * self.c_out >= kernels::AMX_MIN_PRODUCT {
+            let wt = amx::Strided { data: &self.wt, rs: self.c_out, cs: 1 };
+            let packed = self.packed.get_or_init(|| amx::PackedB::new(wt, self.c_in, self.c_out));
+            let x = amx::Strided { data: x, rs: self.c_in, cs: 1 };
+            return amx::gemm_packed(rows, x, packed, dst, self.c_out, accumulate, parallel);
+        }
+        let d = MatMut::new(dst, rows, self.c_out, self.c_out as isize);
+        let (a, b) = (Mat::rows(x, rows, self.c_in), Mat::rows(&self.wt, self.c_in, self.c_out));
+        match (parallel, accumulate) {
+            (false, false) => gemm_serial(cpu, d, a, b),
+            _ => gemm(cpu, d, a, b, accumulate),
+        }
     }
 
     /// `max over each cloud's n rows of (x · W) + bias`, computed block by block so the
@@ -55,7 +88,7 @@ impl Dense {
                     let (cl, r0) = (task / blocks_per_cloud, (task % blocks_per_cloud) * POOL_BLOCK);
                     let m = POOL_BLOCK.min(n - r0);
                     let xs = &x[(cl * n + r0) * self.c_in..(cl * n + r0 + m) * self.c_in];
-                    gemm_serial(cpu, MatMut::new(scratch, m, co, co as isize), Mat::rows(xs, m, self.c_in), Mat::rows(&self.wt, self.c_in, co));
+                    self.product(cpu, &mut scratch[..m * co], xs, m, false, false);
                     let mut best = scratch[..co].to_vec();
                     for row in scratch[co..m * co].chunks(co) {
                         best.iter_mut().zip(row).for_each(|(a, &v)| *a = a.max(v));
@@ -419,7 +452,7 @@ impl FastNet {
         let (gw, gb) = &h.gn[0];
         kernels::group_norm_gelu(cpu, &mut y0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &bias0);
         let mut y1 = vec![0f32; rows * hd];
-        gemm_serial(cpu, MatMut::new(&mut y1, rows, hd, hd as isize), Mat::rows(&y0, rows, hd), Mat::rows(&h.conv3.wt, hd, hd));
+        h.conv3.product(cpu, &mut y1, &y0, rows, false, false);
         let b3 = h.conv3.bias.as_deref().expect("head convs have a bias");
         let b3_per_cloud: Vec<f32> = b3.iter().copied().cycle().take(clouds * hd).collect();
         let (gw, gb) = &h.gn[1];

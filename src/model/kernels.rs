@@ -55,11 +55,14 @@ impl<'a> MatMut<'a> {
 }
 
 /// Products smaller than this (m·n·k) run in f32 even in [`CpuMode::Amx`].
-const AMX_MIN_PRODUCT: usize = 32 * 32 * 32;
+pub(crate) const AMX_MIN_PRODUCT: usize = 32 * 32 * 32;
+
+/// Products at least this large (m·n·k) are split across threads.
+pub(crate) const PARALLEL_PRODUCT: usize = 1 << 18;
 
 /// `dst = a · b`, or `dst += a · b` when `accumulate`; multi-threaded for large products.
 pub fn gemm(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: bool) {
-    let par = if dst.rows * dst.cols * a.cols >= 1 << 18 {
+    let par = if dst.rows * dst.cols * a.cols >= PARALLEL_PRODUCT {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
