@@ -159,8 +159,13 @@ pub fn gemm_packed(m: usize, a: Strided<'_>, b: &PackedB, dst: &mut [f32], dst_r
     let mp = round_up(m, BLOCK);
     let mut ap = vec![0u16; mp * kp];
     let pack_row = |(i, row): (usize, &mut [u16])| {
-        for (p, v) in row[..k].iter_mut().enumerate() {
-            *v = bf16(a.data[i * a.rs + p * a.cs]);
+        if a.cs == 1 {
+            // Contiguous rows (every layer's activations): a loop the compiler vectorises.
+            row[..k].iter_mut().zip(&a.data[i * a.rs..i * a.rs + k]).for_each(|(v, &x)| *v = bf16(x));
+        } else {
+            for (p, v) in row[..k].iter_mut().enumerate() {
+                *v = bf16(a.data[i * a.rs + p * a.cs]);
+            }
         }
     };
     if parallel {
