@@ -41,8 +41,9 @@ pub struct Args {
     /// Timed calls per configuration (after one warm-up call).
     #[arg(long, default_value_t = 10)]
     pub samples: usize,
-    /// Kernel instruction sets to time (comma-separated: avx512, avx2, portable, auto, or
-    /// all = every one this CPU has); default: `GEOREF_CPU`, else the best this CPU has.
+    /// Kernel instruction sets to time (comma-separated: avx512, avx2, portable, amx (bf16
+    /// products), auto, or all = every one this CPU has); default: `GEOREF_CPU`, else the
+    /// best f32 level this CPU has.
     #[arg(long, value_delimiter = ',')]
     pub cpu: Vec<String>,
     /// The category priors directory.
@@ -159,7 +160,9 @@ pub fn run(args: Args) -> Result<()> {
     let modes = if args.cpu.is_empty() {
         vec![CpuMode::from_env()?]
     } else if args.cpu.iter().any(|m| m == "all") {
-        CpuMode::supported()
+        let mut all = CpuMode::supported();
+        all.extend([CpuMode::Amx].into_iter().filter(|m| m.is_supported()));
+        all
     } else {
         args.cpu.iter().map(|m| CpuMode::parse_supported(m)).collect::<Result<Vec<_>, _>>().context("--cpu")?
     };
