@@ -149,6 +149,9 @@ mod tests {
             assert_eq!(m.name().parse::<CpuMode>().unwrap(), m);
         }
         assert!(matches!("sse9".parse::<CpuMode>(), Err(CpuModeError::Unknown(_))));
+        // The bf16 mode parses but is never a default: the f32 levels are the default.
+        assert_eq!("AMX".parse::<CpuMode>().unwrap(), CpuMode::Amx);
+        assert!(!CpuMode::ALL.contains(&CpuMode::Amx) && CpuMode::best() != CpuMode::Amx);
         assert!(CpuMode::Portable.is_supported());
         assert_eq!(CpuMode::parse_supported("AUTO").unwrap(), CpuMode::best());
         assert_eq!(CpuMode::supported()[0], CpuMode::best());
