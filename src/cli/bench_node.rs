@@ -140,6 +140,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.duration, r.sustained_hz, r.loaded_p50_ms, r.loaded_p99_ms
     );
     println!("node resident memory: {} KiB at the start of the loaded phase, {} KiB at its end", r.rss_kib.0, r.rss_kib.1);
+    if args.tracking {
+        // Tracked frames run one step, detection frames `iterations`: no single model
+        // call is the same work, so there is nothing to subtract.
+        println!("(tracking: frames without detection refine with one step; run without --tracking for what the node adds)");
+        return Ok(());
+    }
     // The same batch through the refiner alone, after the node has exited: what the node
     // adds is the difference of the medians.
     let model = super::bench::median(super::bench::model_call_ms(&args.model, args.detections, args.points, args.iterations, args.frames)?);
