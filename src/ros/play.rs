@@ -85,12 +85,26 @@ pub fn play(opts: &PlayOptions) -> anyhow::Result<PlaySummary> {
 
     let env = DdsEnv::from_env()?;
     let context = env.context()?;
+    let played = play_on(&context, opts, &topics, &bag, &stop, summary);
+    // The writers are gone with `play_on`; peers drop them at once (see `goodbye`).
+    crate::ros::goodbye::leave(context, &env);
+    played
+}
+
+fn play_on(
+    context: &ros2_client::Context,
+    opts: &PlayOptions,
+    topics: &BTreeMap<String, String>,
+    bag: &BagInput,
+    stop: &StopFlag,
+    mut summary: PlaySummary,
+) -> anyhow::Result<PlaySummary> {
     let dp = context.domain_participant();
     let qos: QosPolicies = (&opts.qos.profile(50)).into();
     let publisher = dp.create_publisher(&qos)?;
     let mut writers: BTreeMap<String, (String, DataWriter<RawCdr, RawAdapter>)> = BTreeMap::new();
     let mut dds_names = Vec::new();
-    for (topic, schema) in &topics {
+    for (topic, schema) in topics {
         let Some(type_name) = dds_type_name(schema) else {
             tracing::warn!("{topic}: schema {schema:?} names no ROS type; not played");
             continue;

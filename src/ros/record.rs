@@ -213,10 +213,15 @@ async fn record_async(opts: &RecordOptions) -> anyhow::Result<RecordSummary> {
             },
         }
     }
-    for t in &tasks {
+    for t in tasks {
         t.abort();
+        let _ = t.await;
     }
     spin.abort();
+    let _ = spin.await;
+    drop(node);
+    // The subscriptions are gone; peers drop them at once (see `goodbye`).
+    crate::ros::goodbye::leave(context, &env);
     summary.never_seen = pending.into_keys().collect();
     writer.finish().with_context(|| format!("finishing {}", opts.out.display()))?;
     match failure {
