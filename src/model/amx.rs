@@ -120,16 +120,6 @@ impl PackedB {
         });
         PackedB { k, n, np, kp, data }
     }
-
-    /// Rows (the product's depth).
-    pub fn rows(&self) -> usize {
-        self.k
-    }
-
-    /// Columns.
-    pub fn cols(&self) -> usize {
-        self.n
-    }
 }
 
 fn fits(v: Strided<'_>, rows: usize, cols: usize) -> bool {

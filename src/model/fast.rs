@@ -42,28 +42,27 @@ impl Dense {
     }
 
     fn apply(&self, cpu: CpuMode, x: &[f32], rows: usize, relu: bool) -> Vec<f32> {
-        if cpu != CpuMode::Amx {
-            return kernels::linear(cpu, x, rows, self.c_in, &self.wt, self.bias.as_deref(), self.c_out, relu);
-        }
         let mut y = vec![0f32; rows * self.c_out];
         if let Some(b) = &self.bias {
             y.par_chunks_mut(self.c_out).for_each(|r| r.copy_from_slice(b));
         }
-        let parallel = rows * self.c_out * self.c_in >= kernels::PARALLEL_PRODUCT;
-        self.product(cpu, &mut y, x, rows, self.bias.is_some(), parallel);
+        self.product(cpu, &mut y, x, rows, self.bias.is_some(), true);
         if relu {
             kernels::relu_inplace(&mut y);
         }
         y
     }
 
-    /// `dst (rows × out) = x · W` (`+=` with `accumulate`), on one thread unless `parallel`.
+    /// `dst (rows × out) = x · W` (`+=` with `accumulate`); large products may use every
+    /// thread when `parallel`, otherwise one.
     fn product(&self, cpu: CpuMode, dst: &mut [f32], x: &[f32], rows: usize, accumulate: bool, parallel: bool) {
-        if cpu == CpuMode::Amx && rows * self.c_in * self.c_out >= kernels::AMX_MIN_PRODUCT {
+        let size = rows * self.c_in * self.c_out;
+        if cpu == CpuMode::Amx && size >= kernels::AMX_MIN_PRODUCT {
             let wt = amx::Strided { data: &self.wt, rs: self.c_out, cs: 1 };
             let packed = self.packed.get_or_init(|| amx::PackedB::new(wt, self.c_in, self.c_out));
             let x = amx::Strided { data: x, rs: self.c_in, cs: 1 };
-            return amx::gemm_packed(rows, x, packed, dst, self.c_out, accumulate, parallel);
+            let threads = parallel && size >= kernels::PARALLEL_PRODUCT;
+            return amx::gemm_packed(rows, x, packed, dst, self.c_out, accumulate, threads);
         }
         let d = MatMut::new(dst, rows, self.c_out, self.c_out as isize);
         let (a, b) = (Mat::rows(x, rows, self.c_in), Mat::rows(&self.wt, self.c_in, self.c_out));
