@@ -12,6 +12,7 @@ use georef::train::batch::{make_batch, Batch, Sample};
 use georef::train::checkpoint::{self, RunState};
 use georef::train::data::is_symmetric;
 use georef::train::init::initialize;
+use georef::train::loss::RotLoss;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
 use georef::train::trainer::{train_step, unroll, unroll_from, StepSampling, TrainConfig};
@@ -105,12 +106,12 @@ fn a_few_steps_on_a_tiny_batch_reduce_the_loss() {
     let (_vm, net, mut opt) = fresh(&cfg, 11);
     let b = batch(&cfg, 1);
     let (fx, fy) = (Camera::REAL275.fx, Camera::REAL275.fy);
-    let (_, before, _) = unroll(&net, &b, 2, fx, fy).unwrap();
+    let (_, before, _) = unroll(&net, &b, 2, RotLoss::Angular, fx, fy).unwrap();
     for _ in 0..25 {
-        let v = train_step(&net, &mut opt, &b, 2, 0, 5e-4, None, fx, fy).unwrap();
+        let v = train_step(&net, &mut opt, &b, 2, 0, 5e-4, None, RotLoss::Angular, fx, fy).unwrap();
         assert!(v.iter().all(|l| l.total.is_finite()));
     }
-    let (_, after, _) = unroll(&net, &b, 2, fx, fy).unwrap();
+    let (_, after, _) = unroll(&net, &b, 2, RotLoss::Angular, fx, fy).unwrap();
     let sum = |v: &[georef::train::loss::LossValues]| v.iter().map(|l| l.total).sum::<f64>();
     assert!(sum(&after) < 0.9 * sum(&before), "loss {:.4} -> {:.4}", sum(&before), sum(&after));
 }
@@ -121,7 +122,7 @@ fn tail_sampling_back_propagates_the_drawn_step_and_every_later_one() {
     let (vm, net, _) = fresh(&cfg, 13);
     let b = batch(&cfg, 4);
     let (fx, fy) = (Camera::REAL275.fx, Camera::REAL275.fy);
-    let (total, values, _) = unroll_from(&net, &b, 4, 2, fx, fy).unwrap();
+    let (total, values, _) = unroll_from(&net, &b, 4, 2, RotLoss::Angular, fx, fy).unwrap();
     let tail: f64 = values[2..].iter().map(|l| l.total).sum();
     let got = total.to_scalar::<f32>().unwrap() as f64;
     assert!((got - tail).abs() < 1e-4 * tail.max(1.0), "graph loss {got} vs steps 3-4 {tail}");
@@ -147,7 +148,7 @@ fn initialisation_is_seeded_and_starts_as_the_identity_update() {
     assert_ne!(all_values(&a), all_values(&c));
     // A fresh network barely moves the estimate: no collapse to depth 0.
     let bt = batch(&cfg, 2);
-    let (_, _, poses) = unroll(&net, &bt, 1, Camera::REAL275.fx, Camera::REAL275.fy).unwrap();
+    let (_, _, poses) = unroll(&net, &bt, 1, RotLoss::Angular, Camera::REAL275.fx, Camera::REAL275.fy).unwrap();
     let moved = (&poses[0].translation - &bt.initial.translation).unwrap().abs().unwrap().max_all().unwrap();
     assert!(moved.to_scalar::<f32>().unwrap() < 0.05);
 }
@@ -159,7 +160,7 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
     let (vm, net, mut opt) = fresh(&cfg, 21);
     let b = batch(&cfg, 3);
     for _ in 0..3 {
-        train_step(&net, &mut opt, &b, 2, 0, 1e-3, Some(1.0), fx, fy).unwrap();
+        train_step(&net, &mut opt, &b, 2, 0, 1e-3, Some(1.0), RotLoss::Columns, fx, fy).unwrap();
     }
     let train = TrainConfig {
         seed: 21,
@@ -175,6 +176,7 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
         fy,
         clip_grad: Some(1.0),
         output_gains: georef::train::trainer::OutputGains { xy: 50.0, z: 0.2, size: 0.2, rot: 3.0 },
+        rot_loss: RotLoss::Columns,
     };
     // Every head's output conv takes its factor (an unknown name would be an error).
     georef::train::trainer::apply_lr_gains(&mut opt, &train).unwrap();
@@ -217,8 +219,8 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
     }
 
     // One more step from either copy (same optimiser moments) gives the same weights.
-    train_step(&net, &mut opt, &b, 2, 0, 1e-3, Some(1.0), fx, fy).unwrap();
-    train_step(&net2, &mut opt2, &b, 2, 0, 1e-3, Some(1.0), fx, fy).unwrap();
+    train_step(&net, &mut opt, &b, 2, 0, 1e-3, Some(1.0), RotLoss::Columns, fx, fy).unwrap();
+    train_step(&net2, &mut opt2, &b, 2, 0, 1e-3, Some(1.0), RotLoss::Columns, fx, fy).unwrap();
     assert_eq!(all_values(&vm), all_values(&vm2));
 
     // A checkpoint of another model is refused with a reason.

@@ -17,6 +17,7 @@ use georef::train::init::initialize;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
 use georef::train::run::{last_dir, run as run_training, RunOptions};
+use georef::train::loss::RotLoss;
 use georef::train::trainer::{apply_lr_gains, HeldOut, Inference, OutputGains, StepSampling, TrainConfig};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -105,6 +106,10 @@ pub struct Args {
     /// all after it (`tail`: 2.5 of 4 steps on average).
     #[arg(long, value_enum, default_value = "all")]
     step_sampling: StepSampling,
+    /// Rotation loss of the categories that are not symmetric: `angular` (the release,
+    /// `1 − cos θ`) or `columns` (L1 of the rotation's columns, linear in the angle).
+    #[arg(long, value_enum, default_value = "angular")]
+    rot_loss: RotLoss,
     /// Initial-pose noise: `widened` (covers SPD-like errors), `release`, or `rotation`
     /// (the release's rotation noise, exact translation and size).
     #[arg(long, default_value = "widened")]
@@ -296,6 +301,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         fy,
         clip_grad: (args.clip_grad > 0.0).then_some(args.clip_grad),
         output_gains: OutputGains { xy: args.lr_gain_xy, z: args.lr_gain_z, size: args.lr_gain_size, rot: args.lr_gain_rot },
+        rot_loss: args.rot_loss,
     };
     let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let needs_scenes = bags.is_none() || args.synthetic_share > 0.0 || validation.is_none();

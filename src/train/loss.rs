@@ -19,12 +19,26 @@ pub struct Target {
     pub symmetric: Vec<bool>,
 }
 
+/// The rotation loss of the entries that are not y-symmetric.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum RotLoss {
+    /// The release: `1 − cos θ`. It is quadratic near the ground truth (0.004 at 5°,
+    /// where the symmetric entries' y-column L1 is 0.03), so the last degrees of a
+    /// camera's, laptop's or mug's rotation carry almost no gradient.
+    #[default]
+    Angular,
+    /// L1 between all three columns (mean over the nine entries): linear in the angle
+    /// like the symmetric entries' y-column L1, and on the same scale.
+    Columns,
+}
+
 /// One step's losses, each a scalar tensor, and their sum.
 #[derive(Debug, Clone)]
 pub struct StepLoss {
     /// `3·L1(R(s⊙p), R_gt(s_gt⊙p))` with the symmetry-aware R_gt.
     pub point: Tensor,
-    /// Angular (`1 − cos θ`) for non-symmetric entries, L1 of the y columns for symmetric ones.
+    /// [`RotLoss`] for non-symmetric entries, L1 of the y columns for symmetric ones.
     pub rot: Tensor,
     /// L1 of the x and y translation components.
     pub trans_xy: Tensor,
@@ -96,8 +110,8 @@ fn rotations_tensor(r: &[Matrix3<f64>], device: &Device) -> Result<Tensor> {
 }
 
 /// The losses of one step's estimate `est` against `target`, on the unit-box prior
-/// points `prior_unit` (B, N, 3).
-pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor) -> Result<StepLoss> {
+/// points `prior_unit` (B, N, 3), with `rot_loss` for the non-symmetric entries.
+pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor, rot_loss: RotLoss) -> Result<StepLoss> {
     let device = est.rotation.device();
     let b = target.rotation.len();
     // The symmetric ground truth depends on the estimate only through a choice of
@@ -122,14 +136,16 @@ pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor) -> Resul
     let gt_pts = scaled_rotated(&gt_rt, &target.size, prior_unit)?;
     let point = (pred_pts - gt_pts)?.abs()?.mean_all()?.affine(3.0, 0.0)?;
 
-    // Angular: 1 − cos θ = (3 − tr(Rᵀ R_gt)) / 2 (smooth at θ = 0, unlike acos).
-    let tr = (&est.rotation * &gt_rt)?.sum(D::Minus1)?.sum(D::Minus1)?;
-    let ang = tr.affine(-0.5, 1.5)?;
+    let non_sym = match rot_loss {
+        // 1 − cos θ = (3 − tr(Rᵀ R_gt)) / 2 (smooth at θ = 0, unlike acos).
+        RotLoss::Angular => (&est.rotation * &gt_rt)?.sum(D::Minus1)?.sum(D::Minus1)?.affine(-0.5, 1.5)?,
+        RotLoss::Columns => (&est.rotation - &gt_rt)?.abs()?.flatten_from(1)?.mean(1)?,
+    };
     // y columns (B, 3): L1 mean over the three entries.
     let ycol = (est.rotation.narrow(2, 1, 1)? - gt_rt.narrow(2, 1, 1)?)?.abs()?.squeeze(2)?.mean(1)?;
     let sym: Vec<f32> = target.symmetric.iter().map(|&s| if s { 1.0 } else { 0.0 }).collect();
     let sym = Tensor::from_vec(sym, b, device)?;
-    let rot = ((&sym * &ycol)? + (sym.affine(-1.0, 1.0)? * &ang)?)?.mean_all()?;
+    let rot = ((&sym * &ycol)? + (sym.affine(-1.0, 1.0)? * &non_sym)?)?.mean_all()?;
 
     let dt = (&est.translation - &target.translation)?.abs()?;
     let trans_xy = dt.narrow(1, 0, 2)?.mean_all()?;
@@ -170,14 +186,41 @@ mod tests {
             symmetric: vec![false, true],
         };
         let same = PoseBatch::from_nalgebra(&[r, r], &[t, t], &[s, s], &dev).unwrap();
-        let v = step_loss(&same, &target, &prior).unwrap().values().unwrap();
+        let v = step_loss(&same, &target, &prior, RotLoss::Angular).unwrap().values().unwrap();
         assert!(v.total.abs() < 1e-5, "{v:?}");
         // A spin about y costs nothing for the symmetric entry only.
         let spun = r * Rotation3::from_axis_angle(&Vector3::y_axis(), 1.0).into_inner();
         let sym_only = Target { symmetric: vec![true, true], ..target.clone() };
         let est = PoseBatch::from_nalgebra(&[spun, spun], &[t, t], &[s, s], &dev).unwrap();
-        assert!(step_loss(&est, &sym_only, &prior).unwrap().values().unwrap().total.abs() < 1e-5);
-        let v = step_loss(&est, &target, &prior).unwrap().values().unwrap();
+        assert!(step_loss(&est, &sym_only, &prior, RotLoss::Columns).unwrap().values().unwrap().total.abs() < 1e-5);
+        let v = step_loss(&est, &target, &prior, RotLoss::Angular).unwrap().values().unwrap();
         assert!(v.rot > 0.1 && v.point > 0.01, "{v:?}");
+    }
+
+    #[test]
+    fn column_loss_is_linear_in_the_angle_where_the_angular_one_is_quadratic() {
+        let dev = Device::Cpu;
+        let r = Rotation3::from_euler_angles(0.3, -0.5, 0.9).into_inner();
+        let t = Vector3::new(0.0, 0.0, 0.7);
+        let s = Vector3::new(0.1, 0.1, 0.1);
+        let prior = Tensor::rand(-0.5f32, 0.5, (1, 32, 3), &dev).unwrap();
+        let target = Target {
+            rotation: vec![r],
+            translation: Tensor::from_vec(vec![0f32, 0.0, 0.7], (1, 3), &dev).unwrap(),
+            size: Tensor::from_vec(vec![0.1f32; 3], (1, 3), &dev).unwrap(),
+            symmetric: vec![false],
+        };
+        let rot_at = |deg: f64, kind: RotLoss| {
+            let axis = nalgebra::Unit::new_normalize(Vector3::new(1.0, 2.0, -0.5));
+            let est = r * Rotation3::from_axis_angle(&axis, deg.to_radians()).into_inner();
+            let e = PoseBatch::from_nalgebra(&[est], &[t], &[s], &dev).unwrap();
+            step_loss(&e, &target, &prior, kind).unwrap().values().unwrap().rot
+        };
+        let (a5, a10) = (rot_at(5.0, RotLoss::Angular), rot_at(10.0, RotLoss::Angular));
+        let (c5, c10) = (rot_at(5.0, RotLoss::Columns), rot_at(10.0, RotLoss::Columns));
+        assert!((a10 / a5 - 4.0).abs() < 0.1, "{a5} {a10}");
+        assert!((c10 / c5 - 2.0).abs() < 0.1, "{c5} {c10}");
+        // At 5° the column loss is several times the angular one.
+        assert!(c5 > 5.0 * a5, "{c5} {a5}");
     }
 }

@@ -3,7 +3,7 @@
 //! AdamW update; periodic evaluation on a fixed held-out set, checkpoints.
 
 use super::batch::{make_batch, Batch, BatchError, Sample};
-use super::loss::{step_loss, LossValues};
+use super::loss::{step_loss, LossValues, RotLoss};
 use super::noise::{Augment, InitNoise};
 use super::optim::{AdamW, Schedule};
 use super::pose::{apply_update, focalize, PoseBatch};
@@ -61,6 +61,10 @@ pub struct TrainConfig {
     /// Learning-rate factors of the heads' output rows (see [`OutputGains`]).
     #[serde(default)]
     pub output_gains: OutputGains,
+    /// The non-symmetric entries' rotation loss (runs saved before the option existed
+    /// used the release's, `angular`).
+    #[serde(default)]
+    pub rot_loss: RotLoss,
 }
 
 /// Learning-rate factors for the rows of the heads' output convs.
@@ -160,10 +164,11 @@ pub fn unroll<N: Network + ?Sized>(
     net: &N,
     batch: &Batch,
     steps: usize,
+    rot_loss: RotLoss,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<(Tensor, Vec<LossValues>, Vec<PoseBatch>)> {
-    unroll_from(net, batch, steps, 0, fx, fy)
+    unroll_from(net, batch, steps, 0, rot_loss, fx, fy)
 }
 
 /// [`unroll`] where only the steps from index `first_grad` on enter the returned
@@ -174,6 +179,7 @@ pub fn unroll_from<N: Network + ?Sized>(
     batch: &Batch,
     steps: usize,
     first_grad: usize,
+    rot_loss: RotLoss,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<(Tensor, Vec<LossValues>, Vec<PoseBatch>)> {
@@ -190,7 +196,7 @@ pub fn unroll_from<N: Network + ?Sized>(
             out
         };
         let next = apply_update(&pose, &out, fx, fy)?;
-        let l = step_loss(&next, &batch.target, &batch.prior_unit)?;
+        let l = step_loss(&next, &batch.target, &batch.prior_unit, rot_loss)?;
         values.push(l.values()?);
         if step >= first_grad {
             total = Some(match total {
@@ -218,10 +224,11 @@ pub fn train_step<N: Network + ?Sized>(
     first_grad: usize,
     lr: f64,
     clip: Option<f64>,
+    rot_loss: RotLoss,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<Vec<LossValues>> {
-    let (total, values, _) = unroll_from(net, batch, steps, first_grad, fx, fy)?;
+    let (total, values, _) = unroll_from(net, batch, steps, first_grad, rot_loss, fx, fy)?;
     let grads = total.backward()?;
     opt.step_clipped(&grads, lr, clip)?;
     Ok(values)
@@ -342,7 +349,8 @@ pub fn evaluate<N: Network + ?Sized>(
         for (s, e) in samples.iter().zip(init) {
             add(&mut rep, 0, e, s);
         }
-        let (_, values, poses) = unroll(net, &batch, steps, fx, fy)?;
+        // The release's loss whatever the run trains with, so held-out losses compare across runs.
+        let (_, values, poses) = unroll(net, &batch, steps, RotLoss::Angular, fx, fy)?;
         let w = (end - start) as f64 / k as f64;
         for (i, (v, p)) in values.iter().zip(&poses).enumerate() {
             rep.loss[i].add_scaled(v, w);
