@@ -73,12 +73,6 @@ fn select_k(cpu: CpuMode, dist: &[f32], skip: usize, out: &mut [u32]) {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn select_k_avx512(dist: &[f32], skip: usize, out: &mut [u32]) {
-    select_k_generic(dist, skip, out)
-}
-
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn select_k_avx2(dist: &[f32], skip: usize, out: &mut [u32]) {
     select_k_generic(dist, skip, out)
@@ -86,30 +80,159 @@ unsafe fn select_k_avx2(dist: &[f32], skip: usize, out: &mut [u32]) {
 
 #[inline(always)]
 fn select_k_generic(dist: &[f32], skip: usize, out: &mut [u32]) {
-    const BLOCK: usize = 16;
     let k = out.len();
     let mut best = [0f32; 64 + RERANK];
     let mut top = TopK::new(&mut best[..k], out);
-    // The first k candidates enter unconditionally (a NaN ranks as +inf).
+    let j = fill(dist, skip, &mut top);
+    scan(dist, skip, j, &mut top);
+}
+
+/// The first k candidates enter unconditionally (a NaN ranks as +inf); returns where
+/// the scan goes on.
+#[inline(always)]
+fn fill(dist: &[f32], skip: usize, top: &mut TopK<'_>) -> usize {
     let mut j = 0;
-    while top.len < k && j < dist.len() {
+    while top.len < top.dist.len() && j < dist.len() {
         if j != skip {
             top.push(dist[j], j as u32);
         }
         j += 1;
     }
-    let visit = |top: &mut TopK<'_>, j: usize| {
+    j
+}
+
+/// A sorted selection that candidates below its bound enter.
+trait Selection {
+    /// The k-th smallest distance held: only smaller ones can enter.
+    fn bound(&self) -> f32;
+    /// Inserts a candidate known to be below the bound.
+    fn insert(&mut self, d: f32, j: u32);
+}
+
+impl Selection for TopK<'_> {
+    #[inline(always)]
+    fn bound(&self) -> f32 {
+        self.dist[self.dist.len() - 1]
+    }
+
+    #[inline(always)]
+    fn insert(&mut self, d: f32, j: u32) {
+        self.push(d, j);
+    }
+}
+
+/// [`select_k_generic`] with the selection in two AVX-512 registers when k ≤ 16: an
+/// insertion is the same few vector instructions wherever it lands, where the scalar
+/// insertion's shifting loop mispredicts a branch on nearly every candidate.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn select_k_avx512(dist: &[f32], skip: usize, out: &mut [u32]) {
+    let k = out.len();
+    if k > Lanes512::WIDTH || dist.len() <= k {
+        return select_k_generic(dist, skip, out);
+    }
+    // SAFETY: this function runs only where the CPU has AVX-512F.
+    let mut lanes = unsafe { Lanes512::empty(k) };
+    // The first k candidates enter unconditionally: NaN and +inf as the largest finite
+    // value, which every empty lane (+inf) exceeds and which ties in index order, as
+    // `TopK` ranks them.
+    let (mut j, mut filled) = (0, 0);
+    while filled < k {
         if j != skip {
-            top.push(dist[j], j as u32);
+            let d = dist[j];
+            lanes.insert(if d < f32::MAX { d } else { f32::MAX }, j as u32);
+            filled += 1;
+        }
+        j += 1;
+    }
+    scan(dist, skip, j, &mut lanes);
+    // SAFETY: as above.
+    unsafe { lanes.write(out) };
+}
+
+/// The k ≤ 16 smallest pairs, ascending, in the first k lanes of a distance and an
+/// index register. The lanes after the k-th hold stale pairs: lane p only ever reads
+/// lanes p and p − 1, so they never reach the first k.
+#[cfg(target_arch = "x86_64")]
+struct Lanes512 {
+    dist: std::arch::x86_64::__m512,
+    idx: std::arch::x86_64::__m512i,
+    k: usize,
+    bound: f32,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes512 {
+    const WIDTH: usize = 16;
+
+    /// k lanes of +inf: every candidate enters.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn empty(k: usize) -> Lanes512 {
+        use std::arch::x86_64::*;
+        Lanes512 { dist: _mm512_set1_ps(f32::INFINITY), idx: _mm512_setzero_si512(), k, bound: f32::INFINITY }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    unsafe fn write(&self, out: &mut [u32]) {
+        let mut i = [0u32; 16];
+        // SAFETY: the store writes the 16 lanes into a 16-element array.
+        unsafe { std::arch::x86_64::_mm512_storeu_si512(i.as_mut_ptr().cast(), self.idx) };
+        out.copy_from_slice(&i[..self.k]);
+    }
+
+    /// Lane p takes lane p − 1 if that is larger than d (the shift), d if it is the
+    /// first lane larger than d, else keeps its own; equal distances stay ahead of d, so
+    /// ties keep the lower index.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn insert_avx512(&mut self, d: f32, j: u32) {
+        use std::arch::x86_64::*;
+        let up = _mm512_set_epi32(14, 13, 12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1, 0, 0);
+        let dv = _mm512_set1_ps(d);
+        let prev_d = _mm512_permutexvar_ps(up, self.dist);
+        let prev_i = _mm512_permutexvar_epi32(up, self.idx);
+        let here = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(self.dist, dv);
+        let shift = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(prev_d, dv) & !1;
+        self.dist = _mm512_mask_blend_ps(shift, _mm512_mask_blend_ps(here, self.dist, dv), prev_d);
+        self.idx = _mm512_mask_blend_epi32(shift, _mm512_mask_blend_epi32(here, self.idx, _mm512_set1_epi32(j as i32)), prev_i);
+        let kth = _mm512_permutexvar_ps(_mm512_set1_epi32(self.k as i32 - 1), self.dist);
+        self.bound = _mm512_cvtss_f32(kth);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Selection for Lanes512 {
+    #[inline(always)]
+    fn bound(&self) -> f32 {
+        self.bound
+    }
+
+    #[inline(always)]
+    fn insert(&mut self, d: f32, j: u32) {
+        // SAFETY: a Lanes512 is only built inside `select_k_avx512`, on a CPU with AVX-512F.
+        unsafe { self.insert_avx512(d, j) }
+    }
+}
+
+/// Offers `dist[j..]` (except `skip`) to a full selection. Almost every entry is farther
+/// than the bound: blocks of entries are tested against it at once and only the ones
+/// that pass are visited.
+#[inline(always)]
+fn scan<S: Selection>(dist: &[f32], skip: usize, mut j: usize, sel: &mut S) {
+    const BLOCK: usize = 16;
+    // Strictly below the bound or nothing: a NaN compares false and never enters.
+    let visit = |sel: &mut S, j: usize| {
+        let d = dist[j];
+        if j != skip && d < sel.bound() {
+            sel.insert(d, j as u32);
         }
     };
     while j < dist.len() && j % BLOCK != 0 {
-        visit(&mut top, j);
+        visit(sel, j);
         j += 1;
     }
     for (b, block) in dist[j..].chunks(BLOCK).enumerate() {
-        // Strictly below the bound or nothing: a NaN compares false and never enters.
-        let bound = top.dist[k - 1];
+        let bound = sel.bound();
         let mut mask = 0u32;
         for (t, &d) in block.iter().enumerate() {
             mask |= ((d < bound) as u32) << t;
@@ -117,7 +240,7 @@ fn select_k_generic(dist: &[f32], skip: usize, out: &mut [u32]) {
         while mask != 0 {
             let t = mask.trailing_zeros() as usize;
             mask &= mask - 1;
-            visit(&mut top, j + b * BLOCK + t);
+            visit(sel, j + b * BLOCK + t);
         }
     }
 }
@@ -257,7 +380,8 @@ mod tests {
         };
         for case in 0..200 {
             let len = 12 + (next() % 600) as usize;
-            let k = 1 + (next() as usize % 11.min(len - 1));
+            // Both sides of the fixed-width path (k ≤ 16, k = 10 and 14 in the presets) and beyond.
+            let k = 1 + (next() as usize % 20.min(len - 1));
             // Few distinct values, so ties are common; some NaNs.
             let dist: Vec<f32> = (0..len)
                 .map(|_| match next() % 50 {

@@ -35,16 +35,32 @@ pub fn fit(observed: &[Vector3<f32>], prior: &[Vector3<f32>], pose: &PoseEstimat
     if observed.is_empty() || prior.is_empty() {
         return Fit::NONE;
     }
-    let placed: Vec<Vector3<f32>> = prior
-        .iter()
-        .map(|p| (pose.rotation * pose.size.component_mul(&p.cast::<f64>()) + pose.translation).cast::<f32>())
-        .collect();
+    // Split by axis and padded to whole blocks far away, so that the nearest-point scan
+    // runs over independent lanes (the compiler keeps one running minimum per lane).
+    const LANES: usize = 16;
+    let padded = prior.len().div_ceil(LANES) * LANES;
+    let mut axes = [vec![f32::MAX.sqrt(); padded], vec![0f32; padded], vec![0f32; padded]];
+    for (j, p) in prior.iter().enumerate() {
+        let q = (pose.rotation * pose.size.component_mul(&p.cast::<f64>()) + pose.translation).cast::<f32>();
+        for (a, axis) in axes.iter_mut().enumerate() {
+            axis[j] = q[a];
+        }
+    }
+    let [xs, ys, zs] = &axes;
     let cap2 = DISTANCE_CAP_M * DISTANCE_CAP_M;
     let in2 = INLIER_DISTANCE_M * INLIER_DISTANCE_M;
     let (mut inliers, mut sum) = (0usize, 0.0f64);
     for o in observed {
-        // Brute force: 128 × 1024 squared distances are ~0.1 ms, below a kd-tree's build cost.
-        let d2 = placed.iter().map(|q| (q - o).norm_squared()).fold(cap2, f32::min);
+        // Brute force: 128 × 1024 squared distances are a few µs vectorised, below a
+        // kd-tree's build cost.
+        let mut lane_min = [cap2; LANES];
+        for ((bx, by), bz) in xs.chunks_exact(LANES).zip(ys.chunks_exact(LANES)).zip(zs.chunks_exact(LANES)) {
+            for t in 0..LANES {
+                let (dx, dy, dz) = (bx[t] - o.x, by[t] - o.y, bz[t] - o.z);
+                lane_min[t] = lane_min[t].min(dx * dx + dy * dy + dz * dz);
+            }
+        }
+        let d2 = lane_min.iter().copied().fold(cap2, f32::min);
         inliers += usize::from(d2 <= in2);
         sum += f64::from(d2.sqrt());
     }
