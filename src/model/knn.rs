@@ -72,12 +72,6 @@ fn select_k(cpu: CpuMode, dist: &[f32], skip: usize, out: &mut [u32]) {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn select_k_avx2(dist: &[f32], skip: usize, out: &mut [u32]) {
-    select_k_generic(dist, skip, out)
-}
-
 #[inline(always)]
 fn select_k_generic(dist: &[f32], skip: usize, out: &mut [u32]) {
     let k = out.len();
@@ -121,23 +115,25 @@ impl Selection for TopK<'_> {
     }
 }
 
-/// [`select_k_generic`] with the selection in two AVX-512 registers when k ≤ 16: an
-/// insertion is the same few vector instructions wherever it lands, where the scalar
-/// insertion's shifting loop mispredicts a branch on nearly every candidate.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn select_k_avx512(dist: &[f32], skip: usize, out: &mut [u32]) {
-    let k = out.len();
-    if k > Lanes512::WIDTH || dist.len() <= k {
-        return select_k_generic(dist, skip, out);
-    }
-    // SAFETY: this function runs only where the CPU has AVX-512F.
-    let mut lanes = unsafe { Lanes512::empty(k) };
+/// A selection of up to [`LANE_SLOTS`] pairs held in vector registers.
+trait Lanes: Selection {
+    /// The k selected indices, ascending by distance.
+    fn write(&self, out: &mut [u32]);
+}
+
+/// Pairs a register-held selection can keep (the presets use k = 10 and k + 4 = 14).
+const LANE_SLOTS: usize = 16;
+
+/// [`select_k_generic`] with the selection in vector registers: an insertion is the same
+/// few vector instructions wherever it lands, where the scalar insertion's shifting loop
+/// mispredicts a branch on nearly every candidate. Needs `k < dist.len()`.
+#[inline(always)]
+fn select_k_in<L: Lanes>(dist: &[f32], skip: usize, out: &mut [u32], mut lanes: L) {
     // The first k candidates enter unconditionally: NaN and +inf as the largest finite
-    // value, which every empty lane (+inf) exceeds and which ties in index order, as
+    // value, which every empty slot (+inf) exceeds and which ties in index order, as
     // `TopK` ranks them.
     let (mut j, mut filled) = (0, 0);
-    while filled < k {
+    while filled < out.len() {
         if j != skip {
             let d = dist[j];
             lanes.insert(if d < f32::MAX { d } else { f32::MAX }, j as u32);
@@ -146,8 +142,29 @@ unsafe fn select_k_avx512(dist: &[f32], skip: usize, out: &mut [u32]) {
         j += 1;
     }
     scan(dist, skip, j, &mut lanes);
-    // SAFETY: as above.
-    unsafe { lanes.write(out) };
+    lanes.write(out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn select_k_avx512(dist: &[f32], skip: usize, out: &mut [u32]) {
+    let k = out.len();
+    if k > LANE_SLOTS || dist.len() <= k {
+        return select_k_generic(dist, skip, out);
+    }
+    // SAFETY: this function runs only where the CPU has AVX-512F.
+    select_k_in(dist, skip, out, unsafe { Lanes512::empty(k) })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn select_k_avx2(dist: &[f32], skip: usize, out: &mut [u32]) {
+    let k = out.len();
+    if k > LANE_SLOTS || dist.len() <= k {
+        return select_k_generic(dist, skip, out);
+    }
+    // SAFETY: this function runs only where the CPU has AVX2.
+    select_k_in(dist, skip, out, unsafe { Lanes256::empty(k) })
 }
 
 /// The k ≤ 16 smallest pairs, ascending, in the first k lanes of a distance and an
@@ -163,21 +180,11 @@ struct Lanes512 {
 
 #[cfg(target_arch = "x86_64")]
 impl Lanes512 {
-    const WIDTH: usize = 16;
-
     /// k lanes of +inf: every candidate enters.
     #[target_feature(enable = "avx512f")]
     unsafe fn empty(k: usize) -> Lanes512 {
         use std::arch::x86_64::*;
         Lanes512 { dist: _mm512_set1_ps(f32::INFINITY), idx: _mm512_setzero_si512(), k, bound: f32::INFINITY }
-    }
-
-    #[target_feature(enable = "avx512f")]
-    unsafe fn write(&self, out: &mut [u32]) {
-        let mut i = [0u32; 16];
-        // SAFETY: the store writes the 16 lanes into a 16-element array.
-        unsafe { std::arch::x86_64::_mm512_storeu_si512(i.as_mut_ptr().cast(), self.idx) };
-        out.copy_from_slice(&i[..self.k]);
     }
 
     /// Lane p takes lane p − 1 if that is larger than d (the shift), d if it is the
@@ -214,6 +221,89 @@ impl Selection for Lanes512 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+impl Lanes for Lanes512 {
+    fn write(&self, out: &mut [u32]) {
+        let mut i = [0u32; 16];
+        // SAFETY: the store writes the 16 lanes into a 16-element array (AVX-512F: see
+        // `insert`).
+        unsafe { std::arch::x86_64::_mm512_storeu_si512(i.as_mut_ptr().cast(), self.idx) };
+        out.copy_from_slice(&i[..self.k]);
+    }
+}
+
+/// [`Lanes512`] in two AVX2 registers per array: slot p of the high half reads slot 7
+/// of the low half as its left neighbour.
+#[cfg(target_arch = "x86_64")]
+struct Lanes256 {
+    dist: [std::arch::x86_64::__m256; 2],
+    idx: [std::arch::x86_64::__m256i; 2],
+    k: usize,
+    bound: f32,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes256 {
+    /// k slots of +inf: every candidate enters.
+    #[target_feature(enable = "avx2")]
+    unsafe fn empty(k: usize) -> Lanes256 {
+        use std::arch::x86_64::*;
+        let inf = _mm256_set1_ps(f32::INFINITY);
+        Lanes256 { dist: [inf, inf], idx: [_mm256_setzero_si256(); 2], k, bound: f32::INFINITY }
+    }
+
+    /// As [`Lanes512::insert_avx512`].
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn insert_avx2(&mut self, d: f32, j: u32) {
+        use std::arch::x86_64::*;
+        let rot = _mm256_setr_epi32(7, 0, 1, 2, 3, 4, 5, 6);
+        let (dv, jv) = (_mm256_set1_ps(d), _mm256_castsi256_ps(_mm256_set1_epi32(j as i32)));
+        let idx = [_mm256_castsi256_ps(self.idx[0]), _mm256_castsi256_ps(self.idx[1])];
+        let rd = [_mm256_permutevar8x32_ps(self.dist[0], rot), _mm256_permutevar8x32_ps(self.dist[1], rot)];
+        let ri = [_mm256_permutevar8x32_ps(idx[0], rot), _mm256_permutevar8x32_ps(idx[1], rot)];
+        // Slot 0 has a −∞ left neighbour (it never shifts); slot 8 has slot 7.
+        let prev_d = [_mm256_blend_ps::<1>(rd[0], _mm256_set1_ps(f32::NEG_INFINITY)), _mm256_blend_ps::<1>(rd[1], rd[0])];
+        let prev_i = [ri[0], _mm256_blend_ps::<1>(ri[1], ri[0])];
+        for h in 0..2 {
+            let here = _mm256_cmp_ps::<_CMP_GT_OQ>(self.dist[h], dv);
+            let shift = _mm256_cmp_ps::<_CMP_GT_OQ>(prev_d[h], dv);
+            self.dist[h] = _mm256_blendv_ps(_mm256_blendv_ps(self.dist[h], dv, here), prev_d[h], shift);
+            self.idx[h] = _mm256_castps_si256(_mm256_blendv_ps(_mm256_blendv_ps(idx[h], jv, here), prev_i[h], shift));
+        }
+        let slot = self.k - 1;
+        let kth = _mm256_permutevar8x32_ps(self.dist[slot / 8], _mm256_set1_epi32((slot % 8) as i32));
+        self.bound = _mm256_cvtss_f32(kth);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Selection for Lanes256 {
+    #[inline(always)]
+    fn bound(&self) -> f32 {
+        self.bound
+    }
+
+    #[inline(always)]
+    fn insert(&mut self, d: f32, j: u32) {
+        // SAFETY: a Lanes256 is only built inside `select_k_avx2`, on a CPU with AVX2.
+        unsafe { self.insert_avx2(d, j) }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes for Lanes256 {
+    fn write(&self, out: &mut [u32]) {
+        let mut i = [0u32; 16];
+        // SAFETY: two 8-lane stores into a 16-element array (AVX2: see `insert`).
+        unsafe {
+            std::arch::x86_64::_mm256_storeu_si256(i.as_mut_ptr().cast(), self.idx[0]);
+            std::arch::x86_64::_mm256_storeu_si256(i.as_mut_ptr().add(8).cast(), self.idx[1]);
+        }
+        out.copy_from_slice(&i[..self.k]);
+    }
+}
+
 /// Offers `dist[j..]` (except `skip`) to a full selection. Almost every entry is farther
 /// than the bound: blocks of entries are tested against it at once and only the ones
 /// that pass are visited.
@@ -227,7 +317,7 @@ fn scan<S: Selection>(dist: &[f32], skip: usize, mut j: usize, sel: &mut S) {
             sel.insert(d, j as u32);
         }
     };
-    while j < dist.len() && j % BLOCK != 0 {
+    while j < dist.len() && !j.is_multiple_of(BLOCK) {
         visit(sel, j);
         j += 1;
     }
