@@ -71,6 +71,17 @@ fn a_run_keeps_its_checkpoints_resumes_longer_and_a_kept_checkpoint_refines_a_ba
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("already holds a run"));
 
+    // A resumption that would draw other rendered frames (here: without the lid turns)
+    // is refused, and the error gives the flags the run was started with.
+    let forgot: Vec<&str> = ["train", "--out", run_s, "--resume", "--extend-to", "6"]
+        .into_iter()
+        .chain(drive.into_iter().filter(|a| !a.starts_with("--laptop-lid-deg")))
+        .collect();
+    let refused = georef(&forgot, dir);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("--laptop-lid-deg=-10,12"), "{err}");
+    assert_eq!(iteration(&run.join("last")), 4, "nothing trained");
+
     let mut resume = vec!["train", "--out", run_s, "--resume", "--extend-to", "6"];
     resume.extend(drive);
     ok(georef(&resume, dir));

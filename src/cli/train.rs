@@ -172,12 +172,56 @@ const HELD_OUT_SEED: u64 = 0x4_e1d0;
 /// The run directory's record of what it trains and validates on.
 const DATA_RECORD: &str = "data.json";
 
-/// What `data.json` holds: the bags, what each contributes, the mix.
+/// What `data.json` holds: the bags, what each contributes, the mix, and how the
+/// rendered scenes are drawn.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 struct DataRecord {
     bags: Vec<BagReport>,
     synthetic_share: f64,
     validate: Option<BagReport>,
+    /// Absent in runs recorded before it existed: their resumption is not checked.
+    #[serde(default)]
+    scenes: Option<SceneOptions>,
+}
+
+/// The options that decide which rendered frames a run draws: a resumed run must
+/// draw from the same pools, or it silently trains on other data than it started on.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct SceneOptions {
+    sensor_variants: bool,
+    category_weight: Vec<(Category, f64)>,
+    laptop_lid_deg: Vec<f64>,
+    pool_frames: u64,
+    held_out_frames: u64,
+    max_points: usize,
+}
+
+impl SceneOptions {
+    fn of(args: &Args) -> SceneOptions {
+        SceneOptions {
+            sensor_variants: args.sensor_variants,
+            category_weight: args.category_weight.clone(),
+            laptop_lid_deg: args.laptop_lid_deg.clone(),
+            pool_frames: args.pool_frames,
+            held_out_frames: args.held_out_frames,
+            max_points: args.max_points,
+        }
+    }
+
+    /// The command-line flags that would reproduce these options.
+    fn flags(&self) -> String {
+        let mut f = Vec::new();
+        if self.sensor_variants {
+            f.push("--sensor-variants".to_string());
+        }
+        f.extend(self.category_weight.iter().map(|(c, w)| format!("--category-weight {c}={w}")));
+        if !self.laptop_lid_deg.is_empty() {
+            let d: Vec<String> = self.laptop_lid_deg.iter().map(|d| d.to_string()).collect();
+            f.push(format!("--laptop-lid-deg={}", d.join(",")));
+        }
+        f.push(format!("--pool-frames {} --held-out-frames {} --max-points {}", self.pool_frames, self.held_out_frames, self.max_points));
+        f.join(" ")
+    }
 }
 
 /// The weights and model config of `--init-from`: a checkpoint directory, or a
@@ -363,6 +407,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bags: bags.iter().flat_map(|b| b.reports().to_vec()).collect(),
         synthetic_share: if bags.is_some() { args.synthetic_share } else { 1.0 },
         validate: validation.as_ref().and_then(|v| v.reports().first().cloned()),
+        scenes: Some(SceneOptions::of(&args)),
     };
     let record_path = args.out.join(DATA_RECORD);
     if args.resume && record_path.exists() {
@@ -370,6 +415,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let paths = |r: &DataRecord| (r.bags.iter().map(|b| b.path.clone()).collect::<Vec<_>>(), r.synthetic_share, r.validate.as_ref().map(|v| v.path.clone()));
         if paths(&saved) != paths(&record) {
             bail!("{} trained on other data ({}); resume with the same --bags, --synthetic-share and --validate", args.out.display(), record_path.display());
+        }
+        if let (Some(was), Some(now)) = (&saved.scenes, &record.scenes) {
+            if was != now {
+                bail!(
+                    "{} drew its rendered scenes with other options ({}); resume with: {}",
+                    args.out.display(),
+                    record_path.display(),
+                    was.flags()
+                );
+            }
         }
     } else {
         std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
