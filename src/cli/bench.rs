@@ -131,21 +131,21 @@ pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// The model's own latency (ms per call, one sample per call, after one warm-up call)
-/// for `count` detections of `points` points each, `iterations` steps: the figure the
-/// node's latency is compared with by `georef bench-node`. Loads `model` as the node does.
-pub(crate) fn model_call_ms(model: &Path, count: usize, points: usize, iterations: usize, samples: usize) -> Result<Vec<f64>> {
+/// Milliseconds per call of the refiner alone on each frame of `frames` (the model
+/// of `georef bench-node`'s node, one warm-up call first).
+pub(crate) fn model_call_ms(model: &Path, frames: &[Vec<Detection>], iterations: usize) -> Result<Vec<f64>> {
     let cfg = Config::load_beside(model).with_context(|| format!("model config for {}", model.display()))?;
     let net = GeoRef::load(&cfg, model, &Device::Cpu).with_context(|| format!("loading {}", model.display()))?;
     let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
-    let refiner = GeoRefRefiner::new(net, priors.clone(), Device::Cpu);
-    let dets = detections(&priors, count, points, &mut ChaCha8Rng::seed_from_u64(1));
+    let refiner = GeoRefRefiner::new(net, priors, Device::Cpu);
     let options = RefineOptions { iterations, seed: 0 };
-    std::hint::black_box(refiner.refine_batch(&Camera::REAL275, &dets, &options));
-    Ok((0..samples)
-        .map(|_| {
+    let first = frames.first().context("no frame to time")?;
+    std::hint::black_box(refiner.refine_batch(&Camera::REAL275, first, &options));
+    Ok(frames
+        .iter()
+        .map(|dets| {
             let start = Instant::now();
-            std::hint::black_box(refiner.refine_batch(&Camera::REAL275, &dets, &options));
+            std::hint::black_box(refiner.refine_batch(&Camera::REAL275, dets, &options));
             start.elapsed().as_secs_f64() * 1e3
         })
         .collect())

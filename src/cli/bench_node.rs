@@ -117,7 +117,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return run_soak(&args, minutes);
     }
     anyhow::ensure!(args.duration.is_finite() && args.duration > 0.0, "--duration must be positive");
-    let r = bench(&BenchOptions {
+    let opts = BenchOptions {
         model: args.model.clone(),
         detections: args.detections,
         points: args.points,
@@ -125,7 +125,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         duration: Duration::from_secs_f64(args.duration),
         iterations: args.iterations,
         track_detect_every: args.tracking.then_some(args.detect_every.max(1)),
-    })?;
+    };
+    let r = bench(&opts)?;
     println!(
         "georef node, {} detections/frame, {} points each, {} iterations, model {}{}",
         args.detections,
@@ -146,9 +147,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("(tracking: frames without detection refine with one step; run without --tracking for what the node adds)");
         return Ok(());
     }
-    // The same batch through the refiner alone, after the node has exited: what the node
+    // The same frames through the refiner alone, after the node has exited: what the node
     // adds is the difference of the medians.
-    let model = super::bench::median(super::bench::model_call_ms(&args.model, args.detections, args.points, args.iterations, args.frames)?);
-    println!("model alone (same batch and iterations, {} calls): p50 {model:.1} ms; the node adds {:.1} ms at p50", args.frames, r.latency_p50_ms - model);
+    let inputs = georef::ros::bench::latency_phase_inputs(&opts)?;
+    let model = super::bench::median(super::bench::model_call_ms(&args.model, &inputs, args.iterations)?);
+    println!("model alone (the same frames, {} calls): p50 {model:.1} ms; the node adds {:.1} ms at p50", args.frames, r.latency_p50_ms - model);
+    if let Some(inside) = r.in_node_p50_ms {
+        println!(
+            "  of which inside the node (first message in → outputs published, its /diagnostics): p50 {inside:.1} ms, {:.1} ms over the model; transport both ways and the client: {:.1} ms",
+            inside - model,
+            r.latency_p50_ms - inside
+        );
+    }
     Ok(())
 }

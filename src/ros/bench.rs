@@ -67,6 +67,11 @@ pub struct BenchReport {
     /// The node's resident memory when the loaded phase began and when it ended (KiB),
     /// to show it stays flat.
     pub rss_kib: (u64, u64),
+    /// The node's own latency over the one-in-flight phase, from `/diagnostics` (ms,
+    /// p50: a frame's first message in → its outputs handed to DDS); what the
+    /// end-to-end latency adds to it is transport, both ways, and the benchmark's side.
+    /// `None` if no diagnostics arrived.
+    pub in_node_p50_ms: Option<f64>,
 }
 
 /// VmRSS of a process, from /proc (0 when unavailable).
@@ -213,6 +218,63 @@ impl Drop for ChildGuard {
     }
 }
 
+/// The frames the benchmark sends, in order: the same options give the same frames.
+struct Frames {
+    rng: rand_chacha::ChaCha8Rng,
+    next_stamp: u64,
+    sent: u64,
+    detections: usize,
+    points: usize,
+    track_detect_every: Option<u64>,
+}
+
+impl Frames {
+    fn new(opts: &BenchOptions) -> Frames {
+        Frames {
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(1),
+            next_stamp: 10 * 1_000_000_000,
+            sent: 0,
+            detections: opts.detections,
+            points: opts.points,
+            track_detect_every: opts.track_detect_every,
+        }
+    }
+
+    fn next(&mut self) -> (Time, ObjectCloudArray, Detection3DArray) {
+        self.next_stamp += 1_000_000;
+        let stamp = Time::from_nanos(self.next_stamp);
+        let detect = self.track_detect_every.is_none_or(|n| self.sent % n.max(1) == 0);
+        self.sent += 1;
+        let tracking = self.track_detect_every.is_some();
+        let (c, d) = frame(stamp, self.detections, self.points, &mut self.rng, tracking, detect);
+        (stamp, c, d)
+    }
+}
+
+/// Frames sent before the timed ones.
+const WARM_UP_FRAMES: usize = 2;
+
+/// The one-in-flight phase's frames as the node's pairing hands them to the refiner:
+/// what "the model alone" refines, so that the difference to the node's latency is the
+/// node's own cost and not another workload.
+pub fn latency_phase_inputs(opts: &BenchOptions) -> anyhow::Result<Vec<Vec<crate::refine::Detection>>> {
+    let mut source = Frames::new(opts);
+    let mut pairer = crate::frame::Pairer::new(4);
+    pairer.push_camera_info(&CameraInfo::from_camera(Header { stamp: Time { sec: 1, nanosec: 0 }, frame_id: "camera".into() }, &Camera::REAL275));
+    let mut out = Vec::with_capacity(opts.frames);
+    for i in 0..WARM_UP_FRAMES + opts.frames {
+        let (_, c, d) = source.next();
+        let mut frames = pairer.push_clouds(c);
+        frames.extend(pairer.push_detections(d));
+        let frame = frames.pop().context("the benchmark's frame did not pair")?;
+        anyhow::ensure!(frame.failures.is_empty(), "the benchmark's frame has failures: {:?}", frame.failures);
+        if i >= WARM_UP_FRAMES {
+            out.push(frame.detections);
+        }
+    }
+    Ok(out)
+}
+
 /// Runs the benchmark.
 pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     anyhow::ensure!(opts.detections >= 1 && opts.frames >= 2 && opts.points >= 1, "need at least 1 detection, 1 point and 2 frames");
@@ -236,17 +298,11 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     rig.info.publish(CameraInfo::from_camera(Header { stamp: Time { sec: 1, nanosec: 0 }, frame_id: "camera".into() }, &Camera::REAL275))?;
     std::thread::sleep(Duration::from_millis(200));
 
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let mut next_stamp = 10u64 * 1_000_000_000;
+    let mut source = Frames::new(opts);
     let mut sent: HashMap<u64, Instant> = HashMap::new();
-    let mut frames_sent = 0u64;
-    let mut send = |rig: &Rig, sent: &mut HashMap<u64, Instant>, rng: &mut rand_chacha::ChaCha8Rng| -> anyhow::Result<()> {
-        next_stamp += 1_000_000;
-        let stamp = Time::from_nanos(next_stamp);
-        let detect = opts.track_detect_every.is_none_or(|n| frames_sent % n.max(1) == 0);
-        frames_sent += 1;
-        let (c, d) = frame(stamp, opts.detections, opts.points, rng, opts.track_detect_every.is_some(), detect);
-        sent.insert(next_stamp, Instant::now());
+    let send = |rig: &Rig, sent: &mut HashMap<u64, Instant>, source: &mut Frames| -> anyhow::Result<()> {
+        let (stamp, c, d) = source.next();
+        sent.insert(stamp.as_nanos(), Instant::now());
         rig.clouds.publish(c)?;
         rig.dets.publish(d)?;
         Ok(())
@@ -266,27 +322,39 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
     };
 
     // Warm-up, then one frame in flight.
-    for _ in 0..2 {
-        send(&rig, &mut sent, &mut rng)?;
+    for _ in 0..WARM_UP_FRAMES {
+        send(&rig, &mut sent, &mut source)?;
         receive(&rig, &mut sent, Duration::from_secs(30))?.context("no refined frame within 30 s (warm-up)")?;
     }
     let mut lat = Vec::with_capacity(opts.frames);
     for _ in 0..opts.frames {
-        send(&rig, &mut sent, &mut rng)?;
+        send(&rig, &mut sent, &mut source)?;
         lat.push(receive(&rig, &mut sent, Duration::from_secs(30))?.context("a frame got no refined output within 30 s")?);
     }
+
+    // The node's diagnostics window now holds the warm-up and the one-in-flight frames:
+    // skip the messages already queued, which are older, and wait for the next one.
+    let mut diag = std::collections::BTreeMap::new();
+    crate::ros::soak::latest_diagnostics(&rig, &mut diag);
+    diag.clear();
+    let waited = Instant::now();
+    while !diag.contains_key("latency_p50_ms") && waited.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(100));
+        crate::ros::soak::latest_diagnostics(&rig, &mut diag);
+    }
+    let in_node_p50_ms = diag.get("latency_p50_ms").and_then(|v| v.parse().ok());
 
     // Two in flight for `duration`.
     let mut loaded = Vec::new();
     let pid = child.0.id();
     let rss_start = rss_kib(pid);
     let t0 = Instant::now();
-    send(&rig, &mut sent, &mut rng)?;
-    send(&rig, &mut sent, &mut rng)?;
+    send(&rig, &mut sent, &mut source)?;
+    send(&rig, &mut sent, &mut source)?;
     while t0.elapsed() < opts.duration {
         let l = receive(&rig, &mut sent, Duration::from_secs(30))?.context("no refined output within 30 s under load")?;
         loaded.push(l);
-        send(&rig, &mut sent, &mut rng)?;
+        send(&rig, &mut sent, &mut source)?;
     }
     let elapsed = t0.elapsed().as_secs_f64();
     let rss_end = rss_kib(pid);
@@ -298,5 +366,41 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         loaded_p50_ms: percentile(&loaded, 0.5),
         loaded_p99_ms: percentile(&loaded, 0.99),
         rss_kib: (rss_start, rss_end),
+        in_node_p50_ms,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_model_alone_refines_the_frames_the_node_is_sent() {
+        let opts = BenchOptions {
+            model: PathBuf::new(),
+            detections: 3,
+            points: 50,
+            frames: 4,
+            duration: Duration::from_secs(1),
+            iterations: 4,
+            track_detect_every: None,
+        };
+        let inputs = latency_phase_inputs(&opts).unwrap();
+        assert_eq!(inputs.len(), 4);
+        // The timed frames come after the warm-up: their ids carry the stamps the
+        // benchmark sends them with.
+        let mut source = Frames::new(&opts);
+        for _ in 0..WARM_UP_FRAMES {
+            source.next();
+        }
+        for dets in &inputs {
+            let (_, clouds, msg) = source.next();
+            assert_eq!(dets.len(), 3);
+            for ((d, m), c) in dets.iter().zip(&msg.detections).zip(&clouds.clouds) {
+                assert_eq!(d.id, m.id);
+                assert_eq!(d.points.len(), 50);
+                assert_eq!(c.id, m.id);
+            }
+        }
+    }
 }

@@ -213,7 +213,8 @@ impl Flight {
     }
 }
 
-fn latest_diagnostics(rig: &Rig, into: &mut BTreeMap<String, String>) {
+/// Drains the node's `/diagnostics` into `into` (key → value; newer messages win).
+pub(crate) fn latest_diagnostics(rig: &Rig, into: &mut BTreeMap<String, String>) {
     while let Ok(Some((d, _))) = rig.diagnostics.take() {
         let d: DiagnosticArray = d;
         for s in d.status {
