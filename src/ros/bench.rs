@@ -243,7 +243,7 @@ impl Frames {
     fn next(&mut self) -> (Time, ObjectCloudArray, Detection3DArray) {
         self.next_stamp += 1_000_000;
         let stamp = Time::from_nanos(self.next_stamp);
-        let detect = self.track_detect_every.is_none_or(|n| self.sent % n.max(1) == 0);
+        let detect = self.track_detect_every.is_none_or(|n| self.sent.is_multiple_of(n.max(1)));
         self.sent += 1;
         let tracking = self.track_detect_every.is_some();
         let (c, d) = frame(stamp, self.detections, self.points, &mut self.rng, tracking, detect);
