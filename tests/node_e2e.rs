@@ -11,6 +11,9 @@ use georef::msgs::georef_msgs::{ObjectCloud, ObjectCloudArray};
 use georef::msgs::pointcloud::encode_xyz;
 use georef::msgs::sensor_msgs::CameraInfo;
 use georef::msgs::vision_msgs::Detection3DArray;
+use georef::ros::context::DdsEnv;
+use georef::ros::qos::QosChoice;
+use ros2_client::{NodeName, NodeOptions, Subscription};
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -112,4 +115,51 @@ fn played_bag_comes_back_refined_as_replay_refines_it() {
     assert_eq!(codes(&got), codes(&want), "same codes and iteration counts per detection");
     assert_eq!(want.refined.len(), FRAMES as usize * CLASSES.len(), "every known-class detection refined by replay");
     got.assert_same_poses(&want);
+}
+
+/// A reader that takes its samples late still gets every played message: `georef play`
+/// keeps its writers for `--linger` after the last acknowledgement, because a RustDDS
+/// reader loses what it acknowledged but had not taken once the writer is gone. (This
+/// test's first version was `played_bag_comes_back_refined_as_replay_refines_it` failing
+/// once in CI: the node, busy refining, took frame 6's second half too late.)
+#[test]
+fn a_slow_reader_gets_every_played_message() {
+    if !enter_netns("a_slow_reader_gets_every_played_message") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    write_bag(&input);
+    let context = DdsEnv::from_env().unwrap().context().unwrap();
+    let mut node = context.new_node(NodeName::new("/", "slow_reader").unwrap(), NodeOptions::new().enable_rosout(false)).unwrap();
+    let qos = QosChoice::Reliable.profile(500);
+    let dets: Subscription<Detection3DArray> =
+        node.create_subscription(&topic::<Detection3DArray>(&node, "/georef/detections", &qos), None).unwrap();
+    let spinner = node.spinner().unwrap();
+    std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
+
+    // 20× speed: the six frames go out within 30 ms, between two of the reader's takes.
+    let mut play = Command::new(georef_bin())
+        .current_dir(root())
+        .args(["play", input.to_str().unwrap(), "--topic", "/georef/detections", "--wait-for-subscribers", "10", "--rate", "20"])
+        .env("RUST_LOG", "warn,rustdds=error")
+        .spawn()
+        .unwrap();
+    let mut got = 0;
+    let started = std::time::Instant::now();
+    let status = loop {
+        std::thread::sleep(Duration::from_millis(300));
+        while let Ok(Some(_)) = dets.take() {
+            got += 1;
+        }
+        if let Some(status) = play.try_wait().unwrap() {
+            break status;
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "play did not finish");
+    };
+    while let Ok(Some(_)) = dets.take() {
+        got += 1;
+    }
+    assert!(status.success(), "play failed");
+    assert_eq!(got, FRAMES as usize, "every played frame's detections taken");
 }

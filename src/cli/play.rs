@@ -29,6 +29,11 @@ pub struct Args {
     /// Wait up to SECS for a subscriber on every topic before playing.
     #[arg(long, value_name = "SECS", default_value_t = 0.0)]
     wait_for_subscribers: f64,
+    /// After the last message is acknowledged, keep publishing this many seconds before
+    /// leaving, so that slow readers take what they acknowledged (RustDDS readers lose it
+    /// once the writer is gone).
+    #[arg(long, value_name = "SECS", default_value_t = georef::ros::play::DEFAULT_LINGER.as_secs_f64())]
+    linger: f64,
 }
 
 /// Plays the bag.
@@ -41,6 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|r| r.split_once(":=").map(|(a, b)| (a.to_string(), b.to_string())).with_context(|| format!("--remap {r:?}: expected FROM:=TO")))
         .collect::<anyhow::Result<Vec<_>>>()?;
     anyhow::ensure!(args.wait_for_subscribers.is_finite() && args.wait_for_subscribers >= 0.0, "--wait-for-subscribers must be >= 0");
+    anyhow::ensure!(args.linger.is_finite() && (0.0..=3600.0).contains(&args.linger), "--linger must be between 0 and 3600 s");
     let summary = play(&PlayOptions {
         bag: args.bag,
         rate: args.rate,
@@ -49,6 +55,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         remaps,
         qos,
         wait_for_subscribers: Duration::from_secs_f64(args.wait_for_subscribers),
+        linger: Duration::from_secs_f64(args.linger),
     })?;
     for (topic, n) in &summary.published {
         eprintln!("{topic}: {n} published");

@@ -286,6 +286,9 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
         let _ = task.await;
     }
     drop(intake);
+    // Subscribers that acknowledged the last outputs but have not taken them yet lose
+    // them once the writers go (RustDDS readers do; see `ros::play::DEFAULT_LINGER`).
+    tokio::time::sleep(OUTPUT_LINGER).await;
     drop((sub_info, sub_clouds, sub_dets, outputs));
     rosout.stop();
     // Also sends the participant's node list without this node.
@@ -300,6 +303,9 @@ async fn run_async(setup: NodeSetup) -> anyhow::Result<()> {
 /// How long the participant outlives the node's endpoints at shutdown, so that their
 /// removals (SEDP disposes, the updated `ros_discovery_info`) reach the wire.
 const SHUTDOWN_FLUSH: Duration = Duration::from_millis(250);
+
+/// How long the output writers outlive the worker at shutdown.
+const OUTPUT_LINGER: Duration = Duration::from_millis(250);
 
 /// A local endpoint for the [`GraphWatch`], with the RIHS01 hash of its type.
 fn local<M: RosMessage>(guid: rustdds::GUID, topic: &str, peers: &'static str) -> anyhow::Result<LocalEndpoint> {

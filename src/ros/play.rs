@@ -31,7 +31,21 @@ pub struct PlayOptions {
     pub qos: QosChoice,
     /// Before the first message, wait up to this long for every writer to match a reader.
     pub wait_for_subscribers: Duration,
+    /// After the last message is acknowledged, keep the writers this long before leaving
+    /// (see [`DEFAULT_LINGER`]).
+    pub linger: Duration,
 }
+
+/// How long the writers outlive the last acknowledgement by default.
+///
+/// A RustDDS 0.15.1 reader (this project's node and recorder among them) hides every
+/// sample it has acknowledged but not yet handed to its application once the writer is
+/// gone: removing the writer drops its entry in the reader's `received_reliably_before`
+/// map, and the reliable read range of that writer becomes empty (`dds_cache.rs`,
+/// `forget_reliable_writer` and `get_changes_in_range_reliable`). A node whose intake
+/// thread waits for a core while the network runs takes its last input some ten
+/// milliseconds after the acknowledgement, so a player that leaves at once loses it.
+pub const DEFAULT_LINGER: Duration = Duration::from_secs(1);
 
 /// What was played.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -169,9 +183,16 @@ fn play_on(
         stop.sleep(Duration::from_nanos((span as f64 / opts.rate / n as f64) as u64));
     }
     // Let reliable readers fetch what they missed before the writers go away.
-    for (_, w) in writers.values() {
-        let _ = w.wait_for_acknowledgments(Duration::from_secs(2));
+    let unacknowledged: Vec<&str> = writers
+        .iter()
+        .filter(|(_, (_, w))| !matches!(w.wait_for_acknowledgments(Duration::from_secs(2)), Ok(true)))
+        .map(|(topic, _)| topic.as_str())
+        .collect();
+    if !unacknowledged.is_empty() {
+        tracing::warn!("not every reader acknowledged the last messages of {} within 2 s", unacknowledged.join(", "));
     }
+    // Acknowledged is not yet taken: see `DEFAULT_LINGER`.
+    stop.sleep(opts.linger);
     Ok(summary)
 }
 

@@ -308,7 +308,8 @@ pub struct Rig {
     _context: ros2_client::Context,
 }
 
-fn topic<M: RosMessage>(node: &Node, name: &str, qos: &ros2_client::QosProfile) -> ros2_client::dds::rustdds::Topic {
+/// The DDS topic of ROS topic `name` with message type `M`.
+pub fn topic<M: RosMessage>(node: &Node, name: &str, qos: &ros2_client::QosProfile) -> ros2_client::dds::rustdds::Topic {
     let d = M::DEFINITION;
     node.create_topic(&Name::parse(name).unwrap(), MessageTypeName::new(d.package, d.name), qos).unwrap()
 }
