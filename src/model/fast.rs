@@ -20,6 +20,13 @@ use std::sync::OnceLock;
 /// Rows per block when a conv's output is only needed max-pooled: the block stays in cache.
 const POOL_BLOCK: usize = 128;
 
+thread_local! {
+    /// Each thread's block of a max-pooled product ([`Dense::apply_max`]), kept between
+    /// calls: rayon calls a `map_init` initialiser once per split job, which zeroed a
+    /// fresh half megabyte for nearly every block.
+    static BLOCK_SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// A pointwise layer, weight transposed to (in, out).
 struct Dense {
     wt: Vec<f32>,
@@ -42,10 +49,7 @@ impl Dense {
     }
 
     fn apply(&self, cpu: CpuMode, x: &[f32], rows: usize, relu: bool) -> Vec<f32> {
-        let mut y = vec![0f32; rows * self.c_out];
-        if let Some(b) = &self.bias {
-            y.par_chunks_mut(self.c_out).for_each(|r| r.copy_from_slice(b));
-        }
+        let mut y = self.bias.as_ref().map_or_else(|| vec![0f32; rows * self.c_out], |b| b.repeat(rows));
         self.product(cpu, &mut y, x, rows, self.bias.is_some(), true);
         if relu {
             kernels::relu_inplace(&mut y);
@@ -81,20 +85,24 @@ impl Dense {
         let blocks_per_cloud = n.div_ceil(POOL_BLOCK);
         let partial: Vec<Vec<f32>> = (0..clouds * blocks_per_cloud)
             .into_par_iter()
-            .map_init(
-                || vec![0f32; POOL_BLOCK * co],
-                |scratch, task| {
-                    let (cl, r0) = (task / blocks_per_cloud, (task % blocks_per_cloud) * POOL_BLOCK);
-                    let m = POOL_BLOCK.min(n - r0);
-                    let xs = &x[(cl * n + r0) * self.c_in..(cl * n + r0 + m) * self.c_in];
+            .map(|task| {
+                let (cl, r0) = (task / blocks_per_cloud, (task % blocks_per_cloud) * POOL_BLOCK);
+                let m = POOL_BLOCK.min(n - r0);
+                let xs = &x[(cl * n + r0) * self.c_in..(cl * n + r0 + m) * self.c_in];
+                BLOCK_SCRATCH.with_borrow_mut(|scratch| {
+                    // The product overwrites the block, so what a previous block left
+                    // there never matters: the buffer is only zeroed when it grows.
+                    if scratch.len() < m * co {
+                        scratch.resize(m * co, 0.0);
+                    }
                     self.product(cpu, &mut scratch[..m * co], xs, m, false, false);
                     let mut best = scratch[..co].to_vec();
                     for row in scratch[co..m * co].chunks(co) {
                         best.iter_mut().zip(row).for_each(|(a, &v)| *a = a.max(v));
                     }
                     best
-                },
-            )
+                })
+            })
             .collect();
         let mut out = vec![f32::NEG_INFINITY; clouds * co];
         for (task, best) in partial.iter().enumerate() {
@@ -228,8 +236,7 @@ impl FastHead {
 
     /// The per-cloud bias of the first conv: `b0 + W_g·g_c (+ W_s·s0)` (clouds × D).
     fn first_bias(&self, cpu: CpuMode, g: &[f32], size: &[f32], clouds: usize, gdim: usize, hd: usize) -> Vec<f32> {
-        let mut bias = vec![0f32; clouds * hd];
-        bias.chunks_mut(hd).for_each(|r| r.copy_from_slice(&self.b0));
+        let mut bias = self.b0.repeat(clouds);
         gemm(cpu, MatMut::new(&mut bias, clouds, hd, hd as isize), Mat::rows(g, clouds, gdim), Mat::rows(&self.w_global, gdim, hd), true);
         if let Some(ws) = &self.w_size {
             let batch = clouds / 2;

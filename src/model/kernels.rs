@@ -220,10 +220,8 @@ pub fn gemm_serial(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>) {
 
 /// `y = x · wt + bias` for row-major `x` (rows × k) and `wt` (k × n), optionally ReLU.
 pub fn linear(cpu: CpuMode, x: &[f32], rows: usize, k: usize, wt: &[f32], bias: Option<&[f32]>, n: usize, relu: bool) -> Vec<f32> {
-    let mut y = vec![0f32; rows * n];
-    if let Some(b) = bias {
-        y.par_chunks_mut(n).for_each(|r| r.copy_from_slice(b));
-    }
+    // The bias rows are written once, not over a zeroed buffer first (`repeat` copies).
+    let mut y = bias.map_or_else(|| vec![0f32; rows * n], |b| b.repeat(rows));
     gemm(cpu, MatMut::new(&mut y, rows, n, n as isize), Mat::rows(x, rows, k), Mat::rows(wt, k, n), bias.is_some());
     if relu {
         relu_inplace(&mut y);
