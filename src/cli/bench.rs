@@ -49,6 +49,10 @@ pub struct Args {
     /// The category priors directory.
     #[arg(long, default_value_os_t = Priors::shipped_dir())]
     pub priors: PathBuf,
+    /// Idle milliseconds before each timed call, as a node idles between frames (0:
+    /// back to back).
+    #[arg(long, default_value_t = 0.0)]
+    pub gap_ms: f64,
 }
 
 /// Synthetic detections: each category's mean shape posed in front of the camera at a
@@ -156,6 +160,7 @@ pub fn run(args: Args) -> Result<()> {
     let presets = if args.preset.is_empty() { vec![Preset::Paper, Preset::Compact] } else { args.preset.clone() };
     ensure!(args.weights.is_none() || presets.len() == 1, "--weights applies to one --preset only");
     ensure!(args.samples > 0, "--samples must be at least 1");
+    ensure!(args.gap_ms.is_finite() && (0.0..=60_000.0).contains(&args.gap_ms), "--gap-ms must be between 0 and 60000");
     ensure!(args.batch.iter().all(|&b| b > 0), "--batch sizes must be at least 1");
     let modes = if args.cpu.is_empty() {
         vec![CpuMode::from_env()?]
@@ -220,6 +225,9 @@ fn bench_model(args: &Args, preset: Preset, model: GeoRef, priors: &Priors, rng:
             let mut wall_ms = Vec::with_capacity(args.samples);
             let mut cpu_ms = Vec::with_capacity(args.samples);
             for _ in 0..args.samples {
+                if args.gap_ms > 0.0 {
+                    std::thread::sleep(std::time::Duration::from_secs_f64(args.gap_ms * 1e-3));
+                }
                 let cpu0 = process_cpu_ns();
                 let start = Instant::now();
                 let out = refiner.refine_batch(&Camera::REAL275, &dets, &options);

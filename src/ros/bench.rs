@@ -307,18 +307,21 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         rig.dets.publish(d)?;
         Ok(())
     };
+    // The client blocks on its reader instead of polling it: on two cores, a poll every
+    // 200 µs took enough of the node's cores to slow its forward by 5–10 ms a frame,
+    // which session 10 counted as the node's own overhead.
+    let waiter = tokio::runtime::Builder::new_current_thread().enable_time().build().context("the client's runtime")?;
     let receive = |rig: &Rig, sent: &mut HashMap<u64, Instant>, limit: Duration| -> anyhow::Result<Option<f64>> {
-        let start = Instant::now();
-        while start.elapsed() < limit {
-            if let Ok(Some((r, _))) = rig.refined.take() {
+        let deadline = tokio::time::Instant::now() + limit;
+        waiter.block_on(async {
+            while let Ok(taken) = tokio::time::timeout_at(deadline, rig.refined.async_take()).await {
+                let Ok((r, _)) = taken else { continue };
                 if let Some(t) = sent.remove(&r.header.stamp.as_nanos()) {
                     return Ok(Some(t.elapsed().as_secs_f64() * 1e3));
                 }
-            } else {
-                std::thread::sleep(Duration::from_micros(200));
             }
-        }
-        Ok(None)
+            Ok(None)
+        })
     };
 
     // Warm-up, then one frame in flight.
