@@ -135,24 +135,28 @@ pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
-/// Milliseconds per call of the refiner alone on each frame of `frames` (the model
-/// of `georef bench-node`'s node, one warm-up call first).
-pub(crate) fn model_call_ms(model: &Path, frames: &[Vec<Detection>], iterations: usize) -> Result<Vec<f64>> {
-    let cfg = Config::load_beside(model).with_context(|| format!("model config for {}", model.display()))?;
-    let net = GeoRef::load(&cfg, model, &Device::Cpu).with_context(|| format!("loading {}", model.display()))?;
-    let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
-    let refiner = GeoRefRefiner::new(net, priors, Device::Cpu);
-    let options = RefineOptions { iterations, seed: 0 };
-    let first = frames.first().context("no frame to time")?;
-    std::hint::black_box(refiner.refine_batch(&Camera::REAL275, first, &options));
-    Ok(frames
-        .iter()
-        .map(|dets| {
-            let start = Instant::now();
-            std::hint::black_box(refiner.refine_batch(&Camera::REAL275, dets, &options));
-            start.elapsed().as_secs_f64() * 1e3
-        })
-        .collect())
+/// The refiner alone, for `georef bench-node`'s baseline: the node's model, priors and
+/// iteration count, timed per call.
+pub(crate) struct ModelAlone {
+    refiner: GeoRefRefiner,
+    options: RefineOptions,
+}
+
+impl ModelAlone {
+    /// Loads `model` (with its config beside it) and the shipped priors.
+    pub(crate) fn load(model: &Path, iterations: usize) -> Result<ModelAlone> {
+        let cfg = Config::load_beside(model).with_context(|| format!("model config for {}", model.display()))?;
+        let net = GeoRef::load(&cfg, model, &Device::Cpu).with_context(|| format!("loading {}", model.display()))?;
+        let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
+        Ok(ModelAlone { refiner: GeoRefRefiner::new(net, priors, Device::Cpu), options: RefineOptions { iterations, seed: 0 } })
+    }
+
+    /// Milliseconds of one `refine_batch` of `dets`.
+    pub(crate) fn time_ms(&self, dets: &[Detection]) -> f64 {
+        let start = Instant::now();
+        std::hint::black_box(self.refiner.refine_batch(&Camera::REAL275, dets, &self.options));
+        start.elapsed().as_secs_f64() * 1e3
+    }
 }
 
 /// Runs `georef bench`.

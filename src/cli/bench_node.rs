@@ -126,7 +126,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         iterations: args.iterations,
         track_detect_every: args.tracking.then_some(args.detect_every.max(1)),
     };
-    let r = bench(&opts)?;
+    // The baseline alternates with the node frame by frame (see `bench`); tracked frames
+    // run one step and detection frames `iterations`, so tracking has no single baseline.
+    let alone = if args.tracking { None } else { Some(super::bench::ModelAlone::load(&args.model, args.iterations)?) };
+    let inputs = if args.tracking { Vec::new() } else { georef::ros::bench::latency_phase_inputs(&opts)? };
+    if let (Some(m), Some(first)) = (&alone, inputs.first()) {
+        m.time_ms(first);
+    }
+    let mut time = |i: usize| alone.as_ref().map_or(0.0, |m| m.time_ms(&inputs[i]));
+    let r = bench(&opts, if args.tracking { None } else { Some(&mut time) })?;
     println!(
         "georef node, {} detections/frame, {} points each, {} iterations, model {}{}",
         args.detections,
@@ -147,14 +155,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("(tracking: frames without detection refine with one step; run without --tracking for what the node adds)");
         return Ok(());
     }
-    // The same frames through the refiner alone, after the node has exited: what the node
-    // adds is the difference of the medians.
-    let inputs = georef::ros::bench::latency_phase_inputs(&opts)?;
-    let model = super::bench::median(super::bench::model_call_ms(&args.model, &inputs, args.iterations)?);
-    println!("model alone (the same frames, {} calls): p50 {model:.1} ms; the node adds {:.1} ms at p50", args.frames, r.latency_p50_ms - model);
+    let (Some(model), Some(excess)) = (r.model_alone_p50_ms, r.paired_excess_p50_ms) else { return Ok(()) };
+    println!(
+        "model alone (the same frames, each right after the node's turn, {} calls): p50 {model:.1} ms; the node adds {excess:.1} ms at p50 (median of the per-frame differences)",
+        args.frames
+    );
     if let Some(inside) = r.in_node_p50_ms {
         println!(
-            "  of which inside the node (first message in → outputs published, its /diagnostics): p50 {inside:.1} ms, {:.1} ms over the model; transport both ways and the client: {:.1} ms",
+            "  inside the node (first message in → outputs published, its /diagnostics): p50 {inside:.1} ms, {:.1} ms over the model's p50; transport both ways and the client: {:.1} ms",
             inside - model,
             r.latency_p50_ms - inside
         );

@@ -72,6 +72,12 @@ pub struct BenchReport {
     /// end-to-end latency adds to it is transport, both ways, and the benchmark's side.
     /// `None` if no diagnostics arrived.
     pub in_node_p50_ms: Option<f64>,
+    /// The refiner alone on the same frames, each timed right after the node's turn (ms,
+    /// p50); `None` without a baseline.
+    pub model_alone_p50_ms: Option<f64>,
+    /// Median over the frames of (end-to-end latency − the refiner alone on that frame):
+    /// what the node and the transport add (ms).
+    pub paired_excess_p50_ms: Option<f64>,
 }
 
 /// VmRSS of a process, from /proc (0 when unavailable).
@@ -93,7 +99,21 @@ pub(crate) struct Rig {
     pub(crate) refined: Subscription<Detection3DArray>,
     pub(crate) diagnostics: Subscription<DiagnosticArray>,
     pub(crate) node: Node,
+    // Dropping the node only signals its spinner; the spinner's own endpoints go when its
+    // thread ends, which must happen before the participant stops.
+    _spinner: JoinOnDrop,
     _context: ros2_client::Context,
+}
+
+/// A thread joined when dropped.
+struct JoinOnDrop(Option<std::thread::JoinHandle<()>>);
+
+impl Drop for JoinOnDrop {
+    fn drop(&mut self) {
+        if let Some(t) = self.0.take() {
+            let _ = t.join();
+        }
+    }
 }
 
 fn topic<M: RosMessage>(node: &Node, name: &str) -> anyhow::Result<ros2_client::dds::rustdds::Topic> {
@@ -115,8 +135,10 @@ impl Rig {
         let refined = node.create_subscription(&topic::<Detection3DArray>(&node, "/georef/refined")?, None)?;
         let diagnostics = node.create_subscription(&topic::<DiagnosticArray>(&node, "/diagnostics")?, None)?;
         let spinner = node.spinner()?;
-        std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
-        Ok(Rig { node, info, clouds, dets, refined, diagnostics, _context: context })
+        let spin = std::thread::spawn(move || {
+            let _ = futures::executor::block_on(spinner.spin());
+        });
+        Ok(Rig { node, info, clouds, dets, refined, diagnostics, _spinner: JoinOnDrop(Some(spin)), _context: context })
     }
 
     /// Waits until the node matches every endpoint, failing early if `child` exits.
@@ -276,7 +298,12 @@ pub fn latency_phase_inputs(opts: &BenchOptions) -> anyhow::Result<Vec<Vec<crate
 }
 
 /// Runs the benchmark.
-pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
+///
+/// `model_alone`, when given, is called with each one-in-flight frame's index right after
+/// that frame came back, and times the same frame through the refiner alone (the node
+/// idles meanwhile): node and baseline alternate frame by frame, so the machine's drift
+/// cancels out of their difference.
+pub fn bench(opts: &BenchOptions, mut model_alone: Option<&mut dyn FnMut(usize) -> f64>) -> anyhow::Result<BenchReport> {
     anyhow::ensure!(opts.detections >= 1 && opts.frames >= 2 && opts.points >= 1, "need at least 1 detection, 1 point and 2 frames");
     let exe = std::env::current_exe().context("locating the georef binary")?;
     let child = Command::new(exe)
@@ -330,9 +357,13 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         receive(&rig, &mut sent, Duration::from_secs(30))?.context("no refined frame within 30 s (warm-up)")?;
     }
     let mut lat = Vec::with_capacity(opts.frames);
-    for _ in 0..opts.frames {
+    let mut alone = Vec::with_capacity(opts.frames);
+    for i in 0..opts.frames {
         send(&rig, &mut sent, &mut source)?;
         lat.push(receive(&rig, &mut sent, Duration::from_secs(30))?.context("a frame got no refined output within 30 s")?);
+        if let Some(time) = model_alone.as_mut() {
+            alone.push(time(i));
+        }
     }
 
     // The node's diagnostics window now holds the warm-up and the one-in-flight frames:
@@ -370,6 +401,11 @@ pub fn bench(opts: &BenchOptions) -> anyhow::Result<BenchReport> {
         loaded_p99_ms: percentile(&loaded, 0.99),
         rss_kib: (rss_start, rss_end),
         in_node_p50_ms,
+        model_alone_p50_ms: (!alone.is_empty()).then(|| percentile(&alone, 0.5)),
+        paired_excess_p50_ms: (!alone.is_empty()).then(|| {
+            let d: Vec<f64> = lat.iter().zip(&alone).map(|(l, a)| l - a).collect();
+            percentile(&d, 0.5)
+        }),
     })
 }
 
