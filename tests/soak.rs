@@ -48,3 +48,26 @@ fn one_minute_overload_keeps_resources_flat_and_the_log_small() {
     // A log file is read by tools, not a terminal: no colour escapes.
     assert!(!node_log.contains('\u{1b}'), "ANSI escape codes in a log written to a file");
 }
+
+/// The latency benchmark: the model-alone baseline alternates with the node frame by
+/// frame, the report gives both, and the benchmark's own DDS participant leaves quietly.
+#[test]
+fn bench_node_pairs_each_frame_with_the_model_alone_and_exits_quietly() {
+    if !enter_netns("bench_node_pairs_each_frame_with_the_model_alone_and_exits_quietly") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path());
+    let out = Command::new(georef_bin())
+        .current_dir(root())
+        .args(["bench-node", "--detections", "2", "--points", "300", "--iterations", "2", "--frames", "6", "--duration", "1"])
+        .arg("--model")
+        .arg(&model)
+        .output()
+        .expect("running georef bench-node");
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "bench-node failed:\n{stdout}\n{stderr}");
+    let paired = stdout.lines().find(|l| l.starts_with("model alone")).unwrap_or_else(|| panic!("no baseline line:\n{stdout}"));
+    assert!(paired.contains("6 calls") && paired.contains("the node adds"), "{paired}");
+    assert!(!stderr.contains("Cannot remove"), "endpoints dropped after their participant:\n{stderr}");
+}
