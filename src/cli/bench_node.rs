@@ -128,13 +128,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     // The baseline alternates with the node frame by frame (see `bench`); tracked frames
     // run one step and detection frames `iterations`, so tracking has no single baseline.
-    let alone = if args.tracking { None } else { Some(super::bench::ModelAlone::load(&args.model, args.iterations)?) };
-    let inputs = if args.tracking { Vec::new() } else { georef::ros::bench::latency_phase_inputs(&opts)? };
-    if let (Some(m), Some(first)) = (&alone, inputs.first()) {
-        m.time_ms(first);
-    }
-    let mut time = |i: usize| alone.as_ref().map_or(0.0, |m| m.time_ms(&inputs[i]));
-    let r = bench(&opts, if args.tracking { None } else { Some(&mut time) })?;
+    let mut baseline = if args.tracking {
+        None
+    } else {
+        let model = super::bench::ModelAlone::load(&args.model, args.iterations)?;
+        let inputs = georef::ros::bench::latency_phase_inputs(&opts)?;
+        if let Some(first) = inputs.first() {
+            model.time_ms(first); // warm-up
+        }
+        Some(move |i: usize| model.time_ms(&inputs[i]))
+    };
+    let r = bench(&opts, baseline.as_mut().map(|f| f as &mut dyn FnMut(usize) -> f64))?;
     println!(
         "georef node, {} detections/frame, {} points each, {} iterations, model {}{}",
         args.detections,

@@ -43,8 +43,9 @@ pub struct PlayOptions {
 /// gone: removing the writer drops its entry in the reader's `received_reliably_before`
 /// map, and the reliable read range of that writer becomes empty (`dds_cache.rs`,
 /// `forget_reliable_writer` and `get_changes_in_range_reliable`). A node whose intake
-/// thread waits for a core while the network runs takes its last input some ten
-/// milliseconds after the acknowledgement, so a player that leaves at once loses it.
+/// thread waits for a core while the network runs can take its last input after the
+/// player has left (in the CI failure the player left within tens of milliseconds of its
+/// last message), and loses it.
 pub const DEFAULT_LINGER: Duration = Duration::from_secs(1);
 
 /// What was played.
