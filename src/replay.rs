@@ -235,7 +235,10 @@ impl Run<'_> {
         let t = msg.log_time();
         match msg.topic() {
             TOPIC_CAMERA_INFO => match msg.decode::<CameraInfo>() {
-                Ok(info) => pairer.push_camera_info(&info),
+                Ok(info) => {
+                    let frames = pairer.push_camera_info(&info);
+                    self.frames(frames, t)?;
+                }
                 Err(e) => self.problem(&msg, e),
             },
             TOPIC_OBJECT_CLOUDS => match msg.decode::<ObjectCloudArray>() {

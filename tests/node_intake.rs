@@ -126,3 +126,41 @@ fn halves_expire_by_their_own_arrival_and_every_sample_is_accounted_for() {
     let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
     assert_eq!(code, Some(0), "{}", std::fs::read_to_string(&log).unwrap());
 }
+
+/// At start-up a frame can overtake the first camera_info (they travel on different
+/// topics): a complete frame waits for it within the pairing wait, and only a frame
+/// whose wait passes without any camera_info fails with NO_CAMERA_INFO.
+#[test]
+fn a_frame_before_the_first_camera_info_waits_for_it() {
+    if !enter_netns("a_frame_before_the_first_camera_info_waits_for_it") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path());
+    let log = dir.path().join("node.log");
+    let model_arg = format!("model_path:={}", model.display());
+    let args = ["node", "--params", "config/georef.yaml", "--ros-args", "-p", &model_arg, "-p", "pair_timeout_ms:=500"];
+    let mut node = ChildGuard::georef(&args, &log);
+    assert!(wait_for_log(&log, "inputs /camera/camera_info", Duration::from_secs(30)), "{}", std::fs::read_to_string(&log).unwrap());
+    let rig = Rig::new();
+    assert!(rig.wait_matched_without_camera_info(Duration::from_secs(20)), "no DDS match:\n{}", std::fs::read_to_string(&log).unwrap());
+
+    let lonely = good_frame(1, "lonely", 1);
+    rig.clouds.publish(lonely.clouds.clone()).unwrap();
+    rig.dets.publish(lonely.dets.clone()).unwrap();
+    let s = statuses(&rig, Duration::from_secs(5), |s| !of(s, "lonely-0").is_empty());
+    assert_eq!(of(&s, "lonely-0").iter().map(|s| s.code).collect::<Vec<_>>(), [StatusCode::NoCameraInfo as u8], "{s:?}");
+    assert!(of(&s, "lonely-0")[0].reason.contains("camera_info"), "{s:?}");
+
+    let early = good_frame(2, "early", 2);
+    rig.clouds.publish(early.clouds.clone()).unwrap();
+    rig.dets.publish(early.dets.clone()).unwrap();
+    std::thread::sleep(Duration::from_millis(150));
+    rig.info.publish(early.info.clone()).unwrap();
+    let s = statuses(&rig, Duration::from_secs(10), |s| s.len() >= 2);
+    let codes: Vec<(String, u8)> = s.iter().map(|s| (s.id.clone(), s.code)).collect();
+    assert_eq!(codes, [("early-0".to_string(), StatusCode::Ok as u8), ("early-1".to_string(), StatusCode::Ok as u8)], "{s:?}");
+
+    let (code, _) = node.signal_and_wait("TERM", Duration::from_secs(5));
+    assert_eq!(code, Some(0), "{}", std::fs::read_to_string(&log).unwrap());
+}

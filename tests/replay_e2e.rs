@@ -117,13 +117,15 @@ fn scene_frames() -> (georef::geometry::Camera, Vec<FrameMsgs>) {
     (camera.unwrap(), out)
 }
 
-/// Writes camera_info (unless `camera_info_after` says after which frame), then each
-/// frame's clouds, detections and ground truth at its stamp.
+/// Writes camera_info (unless `camera_info_after` says after which frame; with
+/// `unusable_first`, one with a zero focal length first), then each frame's clouds,
+/// detections and ground truth at its stamp.
 fn write_bag(
     path: &Path,
     camera: &georef::geometry::Camera,
     frames: &[FrameMsgs],
     camera_info_after: Option<usize>,
+    unusable_first: bool,
 ) {
     let mut w = BagWriter::with_chunk_size(
         std::io::BufWriter::new(std::fs::File::create(path).unwrap()),
@@ -141,6 +143,10 @@ fn write_bag(
     };
     if camera_info_after.is_none() {
         w.write(TOPIC_CAMERA_INFO, t(0, 0), &info).unwrap();
+    } else if unusable_first {
+        let mut bad = info.clone();
+        bad.k[0] = 0.0;
+        w.write(TOPIC_CAMERA_INFO, t(0, 0), &bad).unwrap();
     }
     for (i, f) in frames.iter().enumerate() {
         let i64_ = i as u64;
@@ -203,7 +209,7 @@ fn replay_refines_every_detection_and_output_decodes_in_python() {
     let (camera, frames) = scene_frames();
     let input = dir.path().join("in.mcap");
     let output = dir.path().join("out.mcap");
-    write_bag(&input, &camera, &frames, None);
+    write_bag(&input, &camera, &frames, None, false);
     let detections: usize = frames.iter().map(|f| f.detections.detections.len()).sum();
     let summary = run(&input, &output);
     assert_eq!(
@@ -322,6 +328,24 @@ fn replay_refines_every_detection_and_output_decodes_in_python() {
     assert!(out.contains(&format!("{} messages", msgs.len())), "{out}");
 }
 
+/// Frames that come before the first camera_info wait for it (camera_info travels on
+/// its own topic, so a recorder can log the first one after the first frame).
+#[test]
+fn frames_before_the_first_camera_info_are_refined_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (camera, frames) = scene_frames();
+    let input = dir.path().join("late.mcap");
+    write_bag(&input, &camera, &frames[..2], Some(0), false);
+    let s = run_icp(&input, &dir.path().join("out.mcap"));
+    let total: u64 = frames[..2].iter().map(|f| f.detections.detections.len() as u64).sum();
+    assert_eq!(s.count(StatusCode::Ok), total, "{}", s.report());
+    // Without any camera_info, every detection says so at the end of the input.
+    let none = dir.path().join("none.mcap");
+    write_bag(&none, &camera, &frames[..2], Some(99), false);
+    let s = run_icp(&none, &dir.path().join("out2.mcap"));
+    assert_eq!(s.count(StatusCode::NoCameraInfo), total, "{}", s.report());
+}
+
 /// Every malformed input of the issue in one bag: each becomes statuses with reasons
 /// and counts, the good detections still refine, and a cut-off bag keeps what precedes
 /// the cut.
@@ -329,7 +353,7 @@ fn replay_refines_every_detection_and_output_decodes_in_python() {
 fn malformed_inputs_become_statuses_not_crashes() {
     let dir = tempfile::tempdir().unwrap();
     let (camera, mut frames) = scene_frames();
-    // Frame 0 comes before any camera_info.
+    // Frame 0 comes before any usable camera_info.
     // Frame 1: a detection without cloud and a cloud without detection.
     let lonely = frames[1].detections.detections.len();
     let extra = frames[1].detections.detections[0].clone();
@@ -350,7 +374,7 @@ fn malformed_inputs_become_statuses_not_crashes() {
     frames[2].clouds.clouds[1].cloud.data.truncate(100);
     frames[2].clouds.clouds[1].cloud.row_step = 12 * frames[2].clouds.clouds[1].cloud.width;
     let input = dir.path().join("bad.mcap");
-    write_bag(&input, &camera, &frames, Some(0));
+    write_bag(&input, &camera, &frames, Some(0), true);
     let output = dir.path().join("out.mcap");
     let s = run(&input, &output);
     let n0 = frames[0].detections.detections.len() as u64;

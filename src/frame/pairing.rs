@@ -77,6 +77,12 @@ struct Pending {
     order: u64,
 }
 
+impl Pending {
+    fn is_complete(&self) -> bool {
+        self.detections.is_some() && self.clouds.is_some()
+    }
+}
+
 /// Pairs the input streams into [`Frame`]s, with a bounded number of incomplete frames.
 ///
 /// Feed messages in any order; a frame comes out as soon as both its detections and its
@@ -105,9 +111,22 @@ impl Pairer {
     }
 
     /// Records the latest camera_info (an unusable one makes later frames fail with
-    /// [`StatusCode::NoCameraInfo`] and its reason).
-    pub fn push_camera_info(&mut self, info: &CameraInfo) {
+    /// [`StatusCode::NoCameraInfo`] and its reason); returns the complete frames that
+    /// were held for the first camera_info, in stamp order.
+    ///
+    /// Until a first camera_info arrives, complete frames wait like incomplete ones:
+    /// camera_info and the frames travel on different topics, so at start-up the first
+    /// frame can overtake the camera_info published before it.
+    pub fn push_camera_info(&mut self, info: &CameraInfo) -> Vec<Frame> {
+        let first = self.camera.is_none();
         self.camera = Some(info.camera());
+        if !first {
+            return Vec::new();
+        }
+        let held: Vec<Time> =
+            self.pending.iter().filter(|(_, p)| p.is_complete()).map(|(s, _)| *s).collect();
+        let held: Vec<Pending> = held.iter().filter_map(|s| self.pending.remove(s)).collect();
+        held.into_iter().map(|p| self.pair_complete(p)).collect()
     }
 
     /// Adds a frame's detections; returns the frames this completes or evicts. For
@@ -189,9 +208,10 @@ impl Pairer {
         self.pending.len()
     }
 
-    /// Gives up on incomplete frames whose waiting half arrived before `arrived_before`
-    /// (the clock of the `_at` pushes), whatever their stamps: their detections and
-    /// clouds come back as [`StatusCode::Timeout`] failures, in stamp order.
+    /// Gives up on frames whose waiting half arrived before `arrived_before` (the clock
+    /// of the `_at` pushes), whatever their stamps, in stamp order: an incomplete frame's
+    /// detections and clouds come back as [`StatusCode::Timeout`] failures, a complete
+    /// one still waiting for the first camera_info as [`StatusCode::NoCameraInfo`].
     pub fn expire(&mut self, arrived_before: Duration) -> Vec<Frame> {
         let stamps: Vec<Time> = self.pending.iter().filter(|(_, p)| p.arrived < arrived_before).map(|(s, _)| *s).collect();
         let old: Vec<Pending> = stamps.iter().filter_map(|s| self.pending.remove(s)).collect();
@@ -207,7 +227,8 @@ impl Pairer {
     }
 
     /// Ends the input: every incomplete frame comes back with its detections as
-    /// [`StatusCode::NoCloud`] and its clouds as [`StatusCode::NoDetection`].
+    /// [`StatusCode::NoCloud`] and its clouds as [`StatusCode::NoDetection`], every
+    /// complete one (no camera_info ever came) as [`StatusCode::NoCameraInfo`].
     pub fn finish(&mut self) -> Vec<Frame> {
         let old = std::mem::take(&mut self.pending);
         old.into_values()
@@ -217,11 +238,11 @@ impl Pairer {
 
     fn complete_or_evict(&mut self, stamp: Time) -> Vec<Frame> {
         let mut out = Vec::new();
-        if let Some(p) = self.pending.get(&stamp) {
-            if p.detections.is_some() && p.clouds.is_some() {
-                let p = self.pending.remove(&stamp).expect("present");
-                out.push(self.pair(p.detections.expect("checked"), p.clouds.expect("checked")));
-            }
+        // Without any camera_info yet, a complete frame waits for it (see
+        // `push_camera_info`) under the same timeout and buffer bound.
+        if self.camera.is_some() && self.pending.get(&stamp).is_some_and(Pending::is_complete) {
+            let p = self.pending.remove(&stamp).expect("present");
+            out.push(self.pair_complete(p));
         }
         while self.pending.len() > self.max_pending {
             let oldest = self.pending.iter().min_by_key(|(_, p)| p.order).map(|(s, _)| *s).expect("non-empty");
@@ -235,9 +256,18 @@ impl Pairer {
         out
     }
 
-    /// A frame with only one half. `code` Timeout applies to both halves; otherwise the
-    /// end-of-input codes (NoCloud for detections, NoDetection for clouds) apply.
+    fn pair_complete(&self, p: Pending) -> Frame {
+        self.pair(p.detections.expect("complete"), p.clouds.expect("complete"))
+    }
+
+    /// A frame given up on. With one half, `code` Timeout applies to it; otherwise the
+    /// end-of-input codes (NoCloud for detections, NoDetection for clouds) apply. With
+    /// both (held for the first camera_info) it is paired, without a camera.
     fn incomplete(&self, p: Pending, code: StatusCode, reason: &str) -> Frame {
+        if p.is_complete() {
+            // Held for a camera_info that never came: pairing reports it per detection.
+            return self.pair_complete(p);
+        }
         match (p.detections, p.clouds) {
             (Some(d), _) => {
                 let reason = if code == StatusCode::Timeout {
@@ -325,7 +355,7 @@ impl Pairer {
             }
         }
         let no_camera = match &self.camera {
-            None => Some("no camera_info received before this frame".to_string()),
+            None => Some("no camera_info received before this frame (within the pairing wait)".to_string()),
             Some(Err(reason)) => Some(reason.clone()),
             Some(Ok(_)) => None,
         };
@@ -500,10 +530,44 @@ mod tests {
     }
 
     #[test]
+    fn complete_frames_wait_for_the_first_camera_info() {
+        let mut p = Pairer::new(8);
+        p.push_clouds_at(clouds(2, &["a"]), ms(0));
+        assert!(p.push_detections_at(dets(2, &["a"]), ms(10)).is_empty());
+        p.push_detections_at(dets(1, &["a"]), ms(20));
+        assert!(p.push_clouds_at(clouds(1, &["a"]), ms(30)).is_empty());
+        p.push_clouds_at(clouds(3, &["a"]), ms(40));
+        assert_eq!(p.pending(), 3);
+        // The first camera_info releases the complete frames, in stamp order; the
+        // incomplete one keeps waiting for its detections.
+        let out = p.push_camera_info(&info());
+        let stamps: Vec<i32> = out.iter().map(|f| f.header.stamp.sec).collect();
+        assert_eq!(stamps, [1, 2]);
+        assert!(out.iter().all(|f| f.camera == Some(Camera::REAL275) && f.detections.len() == 1));
+        assert_eq!(p.pending(), 1);
+        // From then on frames pair at once, and later camera_infos release nothing.
+        assert_eq!(p.push_detections_at(dets(3, &["a"]), ms(50)).len(), 1);
+        assert!(p.push_camera_info(&info()).is_empty());
+    }
+
+    #[test]
+    fn a_frame_held_for_camera_info_times_out_as_no_camera_info() {
+        let mut p = Pairer::new(8);
+        p.push_clouds_at(clouds(1, &["a"]), ms(0));
+        p.push_detections_at(dets(1, &["a"]), ms(10));
+        assert!(p.expire(ms(0)).is_empty());
+        let out = p.expire(ms(100));
+        assert_eq!(codes(&out[0]), vec![("a".to_string(), StatusCode::NoCameraInfo)]);
+        assert!(out[0].failures[0].reason.contains("no camera_info"), "{}", out[0].failures[0].reason);
+        assert_eq!(p.pending(), 0);
+    }
+
+    #[test]
     fn bad_pose_and_missing_camera() {
         let mut p = Pairer::new(8);
         p.push_clouds(clouds(1, &["a", "b"]));
-        let out = p.push_detections(dets(1, &["a"]));
+        assert!(p.push_detections(dets(1, &["a"])).is_empty(), "held for the first camera_info");
+        let out = p.finish();
         assert_eq!(
             codes(&out[0]),
             vec![
@@ -513,7 +577,7 @@ mod tests {
         );
         let mut bad = info();
         bad.k[0] = 0.0;
-        p.push_camera_info(&bad);
+        assert!(p.push_camera_info(&bad).is_empty());
         p.push_clouds(clouds(2, &["a"]));
         let out = p.push_detections(dets(2, &["a"]));
         assert!(out[0].failures[0].reason.contains("focal"));

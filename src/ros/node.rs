@@ -443,8 +443,9 @@ async fn intake_loop(
         let first_arrival = |pairer: &Pairer, stamp: &Time| pairer.waiting_since(stamp).map_or(started, |d| epoch + d);
         let (frames, lost, paired_stamp) = match input {
             Input::CameraInfo(msg, info) => {
-                pairer.push_camera_info(&msg);
-                (Vec::new(), Some(gaps.delivered(InputTopic::CameraInfo, &info)), None)
+                // Frames held for the first camera_info: their latency starts now.
+                let held = pairer.push_camera_info(&msg);
+                (held, Some(gaps.delivered(InputTopic::CameraInfo, &info)), None)
             }
             Input::Clouds(msg, info) => {
                 let lost = gaps.delivered(InputTopic::ObjectClouds, &info);

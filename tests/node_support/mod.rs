@@ -342,6 +342,17 @@ impl Rig {
 
     /// Waits until the node under test matches every rig endpoint.
     pub fn wait_matched(&self, limit: Duration) -> bool {
+        if !self.wait_matched_without_camera_info(limit) {
+            return false;
+        }
+        // The latest camera_info serves every frame: send one ahead of them.
+        self.info.publish(CameraInfo::from_camera(header(0, 0), &Camera::REAL275)).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        true
+    }
+
+    /// As [`Rig::wait_matched`], without sending the camera_info.
+    pub fn wait_matched_without_camera_info(&self, limit: Duration) -> bool {
         let start = Instant::now();
         while start.elapsed() < limit {
             let n = &self.node;
@@ -352,9 +363,6 @@ impl Rig {
                 && self.refined.get_publisher_count(n) > 0
             {
                 std::thread::sleep(Duration::from_millis(300));
-                // The latest camera_info serves every frame: send one ahead of them.
-                self.info.publish(CameraInfo::from_camera(header(0, 0), &Camera::REAL275)).unwrap();
-                std::thread::sleep(Duration::from_millis(100));
                 return true;
             }
             std::thread::sleep(Duration::from_millis(50));
