@@ -170,4 +170,18 @@ fn tracks_between_detections_lose_a_cut_cloud_and_reseed_it() {
     let o = Command::new(env!("CARGO_BIN_EXE_georef")).args(["eval"]).arg(&output).output().unwrap();
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success() && text.contains("by frames since detection"), "{text}");
+    // The JSON carries the same buckets, per category too.
+    let o = Command::new(env!("CARGO_BIN_EXE_georef")).args(["eval", "--format", "json"]).arg(&output).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (m1, _) = seq.metrics(Variant::Published, 1, 5).unwrap();
+    let bucket = &json["by_frames_since_detection"]["as published"]["1-5"];
+    assert_eq!(bucket["frames"], 9, "{json}");
+    for (class, set) in &m1.per_class {
+        let got = bucket["per_class"][class.name()]["2cm"].as_f64().unwrap();
+        assert!((got - set.cm2).abs() < 1e-9, "{class}: {got} vs {}", set.cm2);
+    }
+    let mean = bucket["mean"]["5deg2cm"].as_f64().unwrap();
+    assert!((mean - georef::eval::sequence::present_mean(&m1).deg5_cm2).abs() < 1e-9);
+    assert!(json["by_frames_since_detection"]["last detection held"]["0"]["per_class"].is_object());
 }

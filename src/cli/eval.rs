@@ -70,25 +70,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, None) => anyhow::bail!("give a bag or --json FILE"),
     };
     let metrics = eval::evaluate(&frames);
-    print(&metrics, args.format)?;
-    if let (Some(bag), Format::Table, true) = (&args.bag, args.format, args.predictions == georef::frame::TOPIC_REFINED) {
-        // A replay that tracked: how the estimates hold up between detections.
-        if let Ok(seq) = eval::sequence::sequence_from_bag(bag) {
-            if seq.tracked_statuses > 0 {
-                println!("\nby frames since detection (mean over the categories present, %):");
-                print!("{}", seq.bucket_table(&eval::sequence::Variant::ALL));
-            }
+    // A replay that tracked: how the estimates hold up between detections.
+    let tracked = match &args.bag {
+        Some(bag) if args.predictions == georef::frame::TOPIC_REFINED => {
+            eval::sequence::sequence_from_bag(bag).ok().filter(|seq| seq.tracked_statuses > 0)
         }
-    }
+        _ => None,
+    };
+    print(&metrics, tracked.as_ref(), args.format)?;
     match damaged {
         Some(d) => Err(super::InputDamaged(d).into()),
         None => Ok(()),
     }
 }
 
-fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {
+fn print(metrics: &Metrics, tracked: Option<&eval::sequence::Sequence>, format: Format) -> anyhow::Result<()> {
     match format {
-        Format::Table => print!("{}", metrics.table()),
+        Format::Table => {
+            print!("{}", metrics.table());
+            if let Some(seq) = tracked {
+                println!("\nby frames since detection (mean over the categories present, %):");
+                print!("{}", seq.bucket_table(&eval::sequence::Variant::ALL));
+            }
+        }
         Format::Json => {
             if metrics.ignored_predictions > 0 {
                 tracing::warn!(
@@ -96,7 +100,11 @@ fn print(metrics: &Metrics, format: Format) -> anyhow::Result<()> {
                     metrics.ignored_predictions
                 );
             }
-            println!("{}", serde_json::to_string_pretty(metrics)?);
+            let mut out = serde_json::to_value(metrics)?;
+            if let (Some(seq), Some(map)) = (tracked, out.as_object_mut()) {
+                map.insert("by_frames_since_detection".into(), seq.buckets_json()?);
+            }
+            println!("{}", serde_json::to_string_pretty(&out)?);
         }
     }
     Ok(())

@@ -214,6 +214,26 @@ impl Sequence {
         self.frames.iter().map(|f| f.since).max().unwrap_or(0)
     }
 
+    /// Every scoring's non-empty buckets with their frame count, the mean over the
+    /// categories present and the per-category metrics (%):
+    /// `{"as published": {"6-15": {"frames": n, "mean": {...}, "per_class": {...}}}}`.
+    pub fn buckets_json(&self) -> serde_json::Result<serde_json::Value> {
+        let mut out = serde_json::Map::new();
+        for v in Variant::ALL {
+            let mut buckets = serde_json::Map::new();
+            for (label, first, last) in BUCKETS {
+                let Some((m, n)) = self.metrics(v, first, last) else { continue };
+                let mut entry = serde_json::Map::new();
+                entry.insert("frames".into(), n.into());
+                entry.insert("mean".into(), serde_json::to_value(present_mean(&m))?);
+                entry.insert("per_class".into(), serde_json::to_value(&m)?["per_class"].take());
+                buckets.insert(label.into(), entry.into());
+            }
+            out.insert(v.label().into(), buckets.into());
+        }
+        Ok(out.into())
+    }
+
     /// A text table: for each scoring, a row per non-empty bucket (mean over the
     /// categories present, %).
     pub fn bucket_table(&self, variants: &[Variant]) -> String {
