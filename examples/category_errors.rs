@@ -64,7 +64,7 @@ fn main() -> anyhow::Result<()> {
     for msg in BagReader::open(&bag)? {
         let msg = msg?;
         match msg.topic() {
-            TOPIC_CAMERA_INFO => pairer.push_camera_info(&msg.decode::<CameraInfo>()?),
+            TOPIC_CAMERA_INFO => frames.extend(pairer.push_camera_info(&msg.decode::<CameraInfo>()?)),
             TOPIC_OBJECT_CLOUDS => frames.extend(pairer.push_clouds(msg.decode::<ObjectCloudArray>()?)),
             TOPIC_DETECTIONS => frames.extend(pairer.push_detections(msg.decode::<Detection3DArray>()?)),
             TOPIC_GROUND_TRUTH => {
