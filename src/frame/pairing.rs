@@ -355,7 +355,7 @@ impl Pairer {
             }
         }
         let no_camera = match &self.camera {
-            None => Some("no camera_info received before this frame (within the pairing wait)".to_string()),
+            None => Some("no camera_info received (a frame waits for the first one within the pairing wait)".to_string()),
             Some(Err(reason)) => Some(reason.clone()),
             Some(Ok(_)) => None,
         };
