@@ -47,13 +47,7 @@ fn halves_expire_by_their_own_arrival_and_every_sample_is_accounted_for() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let model = random_model(dir.path());
-    let log = dir.path().join("node.log");
-    let model_arg = format!("model_path:={}", model.display());
-    let args =
-        ["node", "--params", "config/georef.yaml", "--ros-args", "-p", &model_arg, "-p", "pair_timeout_ms:=500", "-p", "diagnostics_period:=0.2"];
-    let mut node = ChildGuard::georef(&args, &log);
-    assert!(wait_for_log(&log, "inputs /camera/camera_info", Duration::from_secs(30)), "{}", std::fs::read_to_string(&log).unwrap());
+    let (mut node, log) = start_node_with_random_model(dir.path(), &["pair_timeout_ms:=500", "diagnostics_period:=0.2"]);
     let rig = Rig::new();
     assert!(rig.wait_matched(Duration::from_secs(20)), "no DDS match:\n{}", std::fs::read_to_string(&log).unwrap());
     // wait_matched sent one camera_info.
@@ -136,12 +130,7 @@ fn a_frame_before_the_first_camera_info_waits_for_it() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let model = random_model(dir.path());
-    let log = dir.path().join("node.log");
-    let model_arg = format!("model_path:={}", model.display());
-    let args = ["node", "--params", "config/georef.yaml", "--ros-args", "-p", &model_arg, "-p", "pair_timeout_ms:=500"];
-    let mut node = ChildGuard::georef(&args, &log);
-    assert!(wait_for_log(&log, "inputs /camera/camera_info", Duration::from_secs(30)), "{}", std::fs::read_to_string(&log).unwrap());
+    let (mut node, log) = start_node_with_random_model(dir.path(), &["pair_timeout_ms:=500"]);
     let rig = Rig::new();
     assert!(rig.wait_matched_without_camera_info(Duration::from_secs(20)), "no DDS match:\n{}", std::fs::read_to_string(&log).unwrap());
 

@@ -123,10 +123,10 @@ impl Pairer {
         if !first {
             return Vec::new();
         }
-        let held: Vec<Time> =
-            self.pending.iter().filter(|(_, p)| p.is_complete()).map(|(s, _)| *s).collect();
-        let held: Vec<Pending> = held.iter().filter_map(|s| self.pending.remove(s)).collect();
-        held.into_iter().map(|p| self.pair_complete(p)).collect()
+        let (held, waiting): (BTreeMap<Time, Pending>, _) =
+            std::mem::take(&mut self.pending).into_iter().partition(|(_, p)| p.is_complete());
+        self.pending = waiting;
+        held.into_values().map(|p| self.pair_complete(p)).collect()
     }
 
     /// Adds a frame's detections; returns the frames this completes or evicts. For

@@ -5,6 +5,21 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+/// Starts `georef node` with the shipped parameters, a random-weights model written to
+/// `dir` and `params` (`NAME:=VALUE`) on top, logging to `dir/node.log`; returns once
+/// it subscribes its inputs.
+pub fn start_node_with_random_model(dir: &Path, params: &[&str]) -> (ChildGuard, PathBuf) {
+    let model_arg = format!("model_path:={}", random_model(dir).display());
+    let log = dir.join("node.log");
+    let mut args = vec!["node", "--params", "config/georef.yaml", "--ros-args", "-p", &model_arg];
+    for p in params {
+        args.extend(["-p", p]);
+    }
+    let node = ChildGuard::georef(&args, &log);
+    assert!(wait_for_log(&log, "inputs /camera/camera_info", Duration::from_secs(30)), "{}", std::fs::read_to_string(&log).unwrap());
+    (node, log)
+}
+
 /// The `georef` binary under test.
 pub fn georef_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_georef"))
