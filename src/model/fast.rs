@@ -48,6 +48,12 @@ impl Dense {
         })
     }
 
+    /// A layer from its transposed weight (c_in × c_out, row-major) and bias.
+    fn from_parts(wt: Vec<f32>, bias: Option<Vec<f32>>, c_in: usize, c_out: usize) -> Self {
+        debug_assert_eq!(wt.len(), c_in * c_out);
+        Dense { wt, bias, c_in, c_out, packed: OnceLock::new() }
+    }
+
     fn apply(&self, cpu: CpuMode, x: &[f32], rows: usize, relu: bool) -> Vec<f32> {
         let mut y = self.bias.as_ref().map_or_else(|| vec![0f32; rows * self.c_out], |b| b.repeat(rows));
         self.product(cpu, &mut y, x, rows, self.bias.is_some(), true);
@@ -61,9 +67,9 @@ impl Dense {
     /// thread when `parallel`, otherwise one.
     fn product(&self, cpu: CpuMode, dst: &mut [f32], x: &[f32], rows: usize, accumulate: bool, parallel: bool) {
         let size = rows * self.c_in * self.c_out;
-        if cpu == CpuMode::Amx && size >= kernels::AMX_MIN_PRODUCT {
+        if cpu == CpuMode::Amx && rows >= amx::MIN_ROWS && size >= kernels::AMX_MIN_PRODUCT {
             let wt = amx::Strided { data: &self.wt, rs: self.c_out, cs: 1 };
-            let packed = self.packed.get_or_init(|| amx::PackedB::new(wt, self.c_in, self.c_out));
+            let packed = self.packed.get_or_init(|| amx::PackedB::new(wt, self.c_in, self.c_out, true));
             let x = amx::Strided { data: x, rs: self.c_in, cs: 1 };
             let threads = parallel && size >= kernels::PARALLEL_PRODUCT;
             return amx::gemm_packed(rows, x, packed, dst, self.c_out, accumulate, threads);
@@ -166,8 +172,8 @@ struct Surface {
 
 /// An `HS_layer`.
 struct Hs {
-    weights: Vec<f32>,
-    bias: Vec<f32>,
+    /// The support features' 1x1 conv: c_in → (supports + 1) · c_out.
+    linear: Dense,
     dirs: Vec<f32>,
     orl: OrlSte,
     c_in: usize,
@@ -176,10 +182,10 @@ struct Hs {
 
 impl Hs {
     fn new(p: HsLayerParams, c_in: usize, c_out: usize) -> Self {
+        let width = p.bias.len();
         Hs {
             orl: OrlSte::new(&p.conv2, p.ste, c_in, c_out),
-            weights: p.weights,
-            bias: p.bias,
+            linear: Dense::from_parts(p.weights, Some(p.bias), c_in, width),
             dirs: p.directions,
             c_in,
             c_out,
@@ -191,7 +197,8 @@ impl Hs {
         let rows = f.len() / self.c_in;
         let mut nbr_f = vec![0u32; rows * k];
         knn::knn_features(cpu, f, self.c_in, self.c_in, rows / n, n, k, &mut nbr_f);
-        let y = kernels::linear(cpu, f, rows, self.c_in, &self.weights, Some(&self.bias), (s + 1) * self.c_out, false);
+        debug_assert_eq!(self.linear.c_out, (s + 1) * self.c_out);
+        let y = self.linear.apply(cpu, f, rows, false);
         let mut f0 = vec![0f32; rows * self.c_out];
         kernels::hs_aggregate(cpu, Graph { v, nbr: &nbr_f, n, k }, &self.dirs, self.c_out, s, Some(&y), &mut f0);
         self.orl.apply_relu(cpu, Graph { v, nbr: nbr_v, n, k }, &f0, f)
@@ -203,7 +210,7 @@ impl Hs {
 struct FastHead {
     w_global: Vec<f32>,
     w_size: Option<Vec<f32>>,
-    w_point: Vec<f32>,
+    w_point: Dense,
     b0: Vec<f32>,
     gn: [(Vec<f32>, Vec<f32>); 2],
     conv3: Dense,
@@ -222,7 +229,7 @@ impl FastHead {
         };
         Ok(FastHead {
             w_global: wt[..gdim * hd].to_vec(),
-            w_point: wt[gdim * hd..(gdim + d) * hd].to_vec(),
+            w_point: Dense::from_parts(wt[gdim * hd..(gdim + d) * hd].to_vec(), None, d, hd),
             w_size: (h.convs[0].c_in() > gdim + d).then(|| wt[(gdim + d) * hd..].to_vec()),
             b0: h.convs[0].bias().expect("head convs have a bias").to_vec1()?,
             gn: [norm(0)?, norm(1)?],
@@ -447,14 +454,14 @@ impl FastNet {
     /// One head: B × 3.
     fn head(&self, h: &FastHead, f: &[f32], g: &[f32], size: &[f32], batch: usize) -> Vec<f32> {
         let cfg = &self.cfg;
-        let (n, d, hd) = (cfg.num_points, cfg.hs_conv_1, cfg.head_dim);
+        let (n, hd) = (cfg.num_points, cfg.head_dim);
         let clouds = 2 * batch;
         let rows = clouds * n;
         // Biases are not added to the rows: GroupNorm takes them into account.
         let cpu = self.cpu;
         let bias0 = h.first_bias(cpu, g, size, clouds, cfg.conv4, hd);
         let mut y0 = vec![0f32; rows * hd];
-        gemm_serial(cpu, MatMut::new(&mut y0, rows, hd, hd as isize), Mat::rows(f, rows, d), Mat::rows(&h.w_point, d, hd));
+        h.w_point.product(cpu, &mut y0, f, rows, false, false);
         let (gw, gb) = &h.gn[0];
         kernels::group_norm_gelu(cpu, &mut y0, hd, cfg.head_groups, gw, gb, cfg.gn_eps, batch, n, &bias0);
         let mut y1 = vec![0f32; rows * hd];

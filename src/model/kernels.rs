@@ -84,9 +84,9 @@ fn gemm_with(cpu: CpuMode, dst: MatMut<'_>, a: Mat<'_>, b: Mat<'_>, accumulate: 
         }
         return;
     }
-    // Tiny products (the heads' last rows) stay in f32: a 32×32 tile block would be
-    // mostly padding.
-    if cpu == CpuMode::Amx && m * n * k >= AMX_MIN_PRODUCT {
+    // Tiny products, and those of a few rows (per-cloud vectors), stay in f32: a 32×32
+    // tile block would be mostly padding.
+    if cpu == CpuMode::Amx && m >= super::amx::MIN_ROWS && m * n * k >= AMX_MIN_PRODUCT {
         let parallel = !matches!(par, gemm::Parallelism::None);
         let av = super::amx::Strided { data: a.data, rs: a.rs as usize, cs: a.cs as usize };
         let bv = super::amx::Strided { data: b.data, rs: b.rs as usize, cs: b.cs as usize };
