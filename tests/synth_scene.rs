@@ -191,7 +191,7 @@ fn the_initial_pose_noise_matches_its_documented_shape() {
     let n = 4000;
     let (mut rot, mut trans, mut size_ok) = (Vec::new(), Vec::new(), 0);
     for _ in 0..n {
-        let e = noise.sample(&gt, &mut rng);
+        let e = noise.sample(&gt, None, &mut rng);
         let cos = ((e.rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
         rot.push(cos.acos().to_degrees());
         trans.push((e.translation - gt.translation).norm());
@@ -208,7 +208,7 @@ fn the_initial_pose_noise_matches_its_documented_shape() {
     assert!(frac(&trans, 0.01, 0.05) > 0.8, "1–5 cm: {}", frac(&trans, 0.01, 0.05));
     assert!(size_ok as f64 / n as f64 > 0.8, "sizes within 20 %: {size_ok}");
     // No noise: the truth.
-    assert_eq!(InitNoise::none().sample(&gt, &mut rng), gt);
+    assert_eq!(InitNoise::none().sample(&gt, None, &mut rng), gt);
 }
 
 #[test]
@@ -322,4 +322,33 @@ fn lid_variants_make_new_laptops_without_changing_the_category_shares() {
     }
     let bad = SceneConfig { laptop_lid_deg: vec![45.0], ..SceneConfig::default() };
     assert!(matches!(SceneGenerator::new(lib, bad), Err(SceneError::Config(m)) if m.contains("lid turn")));
+}
+
+#[test]
+fn a_size_pull_moves_initial_sizes_towards_the_mean_and_draws_nothing_without_one() {
+    let gt = georef::geometry::PoseEstimate {
+        rotation: Matrix3::identity(),
+        translation: Vector3::new(0.0, 0.0, 0.8),
+        size: Vector3::new(0.1, 0.2, 0.1),
+    };
+    let mean = Vector3::new(0.3, 0.1, 0.3);
+    let plain = InitNoise::default();
+    let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(3), ChaCha8Rng::seed_from_u64(3));
+    for _ in 0..50 {
+        let (x, y) = (plain.sample(&gt, None, &mut a), plain.sample(&gt, Some(&mean), &mut b));
+        assert_eq!((x.rotation, x.translation, x.size), (y.rotation, y.translation, y.size));
+    }
+    let pulled = InitNoise { size_pull: 1.0, size_sigma: 0.0, size_axis_sigma: 0.0, outlier_prob: 0.0, ..plain };
+    pulled.validate().unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut mean_pull = 0.0;
+    for _ in 0..2000 {
+        let e = pulled.sample(&gt, Some(&mean), &mut rng);
+        // Exactly on the segment from the true size to the mean.
+        let u = (e.size.x - gt.size.x) / (mean.x - gt.size.x);
+        assert!((0.0..=1.0).contains(&u) && (e.size - (gt.size + (mean - gt.size) * u)).norm() < 1e-12);
+        mean_pull += u / 2000.0;
+    }
+    assert!((mean_pull - 0.5).abs() < 0.03, "mean pull {mean_pull}");
+    assert!(InitNoise { size_pull: 1.5, ..plain }.validate().is_err());
 }

@@ -118,6 +118,10 @@ pub struct Args {
     /// Probability of an outlier initial estimate.
     #[arg(long)]
     outlier_prob: Option<f64>,
+    /// Largest pull of the initial size towards the category's mean size (train
+    /// instances), as a detector regresses sizes: 0 (default) to 1.
+    #[arg(long)]
+    size_pull: Option<f64>,
     /// Render camera sequences moving `hand-held` or `robot-arm`-like around static
     /// scenes; `--frames` is then the frames of each sequence.
     #[arg(long)]
@@ -154,6 +158,7 @@ impl Args {
                 ("--trans-median-cm", self.trans_median_cm),
                 ("--size-sigma", self.size_sigma),
                 ("--outlier-prob", self.outlier_prob),
+                ("--size-pull", self.size_pull),
             ];
             if let Some((name, _)) = noise_options.iter().find(|(_, v)| v.is_some()) {
                 bail!("{name} contradicts --no-noise");
@@ -209,6 +214,9 @@ impl Args {
         }
         if let Some(p) = self.outlier_prob {
             cfg.init.outlier_prob = p;
+        }
+        if let Some(p) = self.size_pull {
+            cfg.init.size_pull = p;
         }
         cfg.validate()?;
         Ok(cfg)

@@ -110,8 +110,10 @@ pub struct Args {
     /// `1 − cos θ`) or `columns` (L1 of the rotation's columns, linear in the angle).
     #[arg(long, value_enum, default_value = "angular")]
     rot_loss: RotLoss,
-    /// Initial-pose noise: `widened` (covers SPD-like errors), `release`, or `rotation`
-    /// (the release's rotation noise, exact translation and size).
+    /// Initial-pose noise: `widened` (covers SPD-like errors), `detector` (widened, with
+    /// depth-stretched translation errors and sizes pulled towards the train instances'
+    /// mean size), `release`, or `rotation` (the release's rotation noise, exact
+    /// translation and size).
     #[arg(long, default_value = "widened")]
     noise: String,
     /// Frames in the training pool (train split; each rendered once, then cached).
@@ -275,11 +277,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, "paper") => Config::paper(),
         (None, other) => bail!("unknown preset {other:?} (expected compact or paper)"),
     };
+    let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let noise = match args.noise.as_str() {
         "widened" => InitNoise::widened(),
+        "detector" => {
+            let library = ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?;
+            let means = library.mean_sizes(Split::Train).context("--noise detector needs a train instance of every category")?;
+            InitNoise::detector(means)
+        }
         "release" => InitNoise::release(),
         "rotation" => InitNoise::rotation_only(),
-        other => bail!("unknown noise {other:?} (expected widened, release or rotation)"),
+        other => bail!("unknown noise {other:?} (expected widened, detector, release or rotation)"),
     };
     if args.batch == 0 || args.iterations == 0 || args.steps == 0 {
         bail!("--batch, --iterations and --steps must be positive");
@@ -347,7 +355,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         output_gains: OutputGains { xy: args.lr_gain_xy, z: args.lr_gain_z, size: args.lr_gain_size, rot: args.lr_gain_rot },
         rot_loss: args.rot_loss,
     };
-    let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let needs_scenes = bags.is_none() || args.synthetic_share > 0.0 || validation.is_none();
     let library = if needs_scenes {
         Some(ModelLibrary::load(&models_dir).with_context(|| format!("loading models from {}", models_dir.display()))?)
@@ -455,7 +462,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let held = match (&validation, &library) {
         (Some(v), _) => {
             let noise = cfg.noise.clone();
-            let pairs = v.held_out(args.validate_max, cfg.seed ^ HELD_OUT_SEED, |gt, rng| noise.sample(gt, rng))?;
+            let pairs = v.held_out(args.validate_max, cfg.seed ^ HELD_OUT_SEED, |gt, category, rng| noise.sample(gt, category, rng))?;
             tracing::info!(
                 samples = pairs.len(),
                 bag_initial_poses = v.initial_count().min(pairs.len()),

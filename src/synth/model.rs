@@ -312,4 +312,17 @@ impl ModelLibrary {
     pub fn get(&self, name: &str) -> Option<&ObjectModel> {
         self.models.iter().find(|m| m.name == name)
     }
+
+    /// The mean metric size of each category's models in `split`, in class-id order
+    /// (what a detector trained on that split regresses sizes towards); `None` when a
+    /// category has no model there.
+    pub fn mean_sizes(&self, split: Split) -> Option<Vec<[f64; 3]>> {
+        Category::ALL
+            .iter()
+            .map(|&c| {
+                let sizes: Vec<Vector3<f64>> = self.split(split).iter().filter(|m| m.category == c).map(|m| m.size).collect();
+                (!sizes.is_empty()).then(|| (sizes.iter().sum::<Vector3<f64>>() / sizes.len() as f64).into())
+            })
+            .collect()
+    }
 }

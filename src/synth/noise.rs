@@ -219,6 +219,11 @@ pub struct InitNoise {
     /// Probability that an estimate is an outlier: rotation error uniform in
     /// 60–150°, translation error ×2.5 and size errors ×2.
     pub outlier_prob: f64,
+    /// The largest pull of the size towards the category's mean (train instances): the
+    /// size starts from `s + u · size_pull · (mean − s)`, u uniform in [0, 1], before
+    /// the size errors; 0: no pull.
+    #[serde(default)]
+    pub size_pull: f64,
 }
 
 /// Relative size factors are kept within [1 − this, 1 + this].
@@ -236,6 +241,7 @@ impl Default for InitNoise {
             size_sigma: 0.08,
             size_axis_sigma: 0.04,
             outlier_prob: 0.05,
+            size_pull: 0.0,
         }
     }
 }
@@ -253,6 +259,7 @@ impl InitNoise {
             size_sigma: 0.0,
             size_axis_sigma: 0.0,
             outlier_prob: 0.0,
+            size_pull: 0.0,
         }
     }
 
@@ -278,11 +285,14 @@ impl InitNoise {
         if !(self.trans_z_stretch.is_finite() && self.trans_z_stretch > 0.0) {
             return Err(format!("initial-pose noise trans_z_stretch = {} must be > 0", self.trans_z_stretch));
         }
+        check_probability("initial-pose size_pull", self.size_pull)?;
         check_probability("initial-pose outlier_prob", self.outlier_prob)
     }
 
-    /// Draws an initial estimate around the ground truth `gt`.
-    pub fn sample<R: Rng + ?Sized>(&self, gt: &PoseEstimate, rng: &mut R) -> PoseEstimate {
+    /// Draws an initial estimate around the ground truth `gt`, whose category's mean size
+    /// is `mean` (used only with a size pull; without one the draws are those of a
+    /// config without the field).
+    pub fn sample<R: Rng + ?Sized>(&self, gt: &PoseEstimate, mean: Option<&Vector3<f64>>, rng: &mut R) -> PoseEstimate {
         let outlier = self.outlier_prob > 0.0 && rng.random::<f64>() < self.outlier_prob;
         let normal = |rng: &mut R| rng.sample::<f64, _>(StandardNormal);
         let angle_deg = if outlier {
@@ -304,7 +314,11 @@ impl InitNoise {
         let translation = gt.translation + random_unit(rng, self.trans_z_stretch).into_inner() * magnitude;
         let size_factor = if outlier { 2.0 } else { 1.0 };
         let common = self.size_sigma * size_factor * normal(rng);
-        let size = gt.size.map(|s| {
+        let centre = match mean {
+            Some(mean) if self.size_pull > 0.0 => gt.size + (mean - gt.size) * (self.size_pull * rng.random::<f64>()),
+            _ => gt.size,
+        };
+        let size = centre.map(|s| {
             let rel = (common + self.size_axis_sigma * size_factor * normal(rng))
                 .clamp(-MAX_RELATIVE_SIZE_ERROR, MAX_RELATIVE_SIZE_ERROR);
             s * (1.0 + rel)

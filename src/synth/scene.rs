@@ -252,6 +252,9 @@ pub struct SceneGenerator {
     models: Vec<ObjectModel>,
     /// Per instance of the split, the indices in `models` of its variants (itself first).
     instances: Vec<Vec<usize>>,
+    /// The train instances' mean size per category (class-id order), for the initial
+    /// estimates' size pull.
+    mean_size: Option<Vec<[f64; 3]>>,
 }
 
 impl SceneGenerator {
@@ -275,7 +278,11 @@ impl SceneGenerator {
             models.extend(variants);
             instances.push((first..models.len()).collect());
         }
-        Ok(SceneGenerator { config, models, instances })
+        let mean_size = library.mean_sizes(Split::Train);
+        if config.init.size_pull > 0.0 && mean_size.is_none() {
+            return Err(SceneError::Config("a size pull needs a train instance of every category".into()));
+        }
+        Ok(SceneGenerator { config, models, instances, mean_size })
     }
 
     /// The configuration.
@@ -410,7 +417,8 @@ impl SceneGenerator {
             let handle_visible = handle_visibility(model, &rendered, oi);
             let (points, mask_pixels) = masked_cloud(cfg, &camera, &rendered, &depth, oi, rng);
             let gt = PoseEstimate { rotation: p.rotation, translation: p.translation, size: model.size };
-            let initial = cfg.init.sample(&gt, rng);
+            let mean = self.mean_size.as_ref().map(|m| Vector3::from(m[model.category.index()]));
+            let initial = cfg.init.sample(&gt, mean.as_ref(), rng);
             if points.len() < cfg.min_points.max(1) || visible < cfg.min_points {
                 continue;
             }

@@ -370,7 +370,7 @@ impl BagSet {
         &self,
         max: usize,
         seed: u64,
-        mut draw_initial: impl FnMut(&PoseEstimate, &mut ChaCha8Rng) -> PoseEstimate,
+        mut draw_initial: impl FnMut(&PoseEstimate, Category, &mut ChaCha8Rng) -> PoseEstimate,
     ) -> Result<Vec<(Sample, PoseEstimate)>, BagSetError> {
         use rand::SeedableRng;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -381,7 +381,7 @@ impl BagSet {
             .into_iter()
             .map(|i| {
                 let s = self.sample(i)?;
-                let init = self.entries[i].initial.unwrap_or_else(|| draw_initial(&s.gt, &mut rng));
+                let init = self.entries[i].initial.unwrap_or_else(|| draw_initial(&s.gt, s.category, &mut rng));
                 Ok((s, init))
             })
             .collect()

@@ -80,7 +80,7 @@ pub fn make_batch<R: Rng + ?Sized>(
         augment.apply(&mut points, &mut gt, rng);
         let init = match initial {
             Some(v) => v[i],
-            None => noise.sample(&gt, rng),
+            None => noise.sample(&gt, s.category, rng),
         };
         let sampled = ball_sample(&points, &init.translation, &init.size, n, rng)
             .ok_or(BatchError::EmptyCloud(s.category))?;

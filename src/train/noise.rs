@@ -9,7 +9,7 @@
 //! [`InitNoise::widened`] keeps the release's levels and adds wider ones (see
 //! `docs/training.md` for the choice).
 
-use crate::geometry::PoseEstimate;
+use crate::geometry::{Category, PoseEstimate};
 use nalgebra::{Matrix3, Point3, Rotation3, Unit, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, Normal, StandardNormal};
@@ -30,6 +30,27 @@ pub struct InitNoise {
     /// Relative size noise levels, std per axis (fraction of the true extent); the
     /// level 0 keeps only the absolute noise.
     pub size_std_rel: Vec<f64>,
+    /// The translation error along the camera's viewing axis (z) is this many times the
+    /// lateral ones: depth is what a detector gets most wrong (1: isotropic, the release).
+    #[serde(default = "isotropic")]
+    pub trans_z_stretch: f64,
+    /// Levels of the pull of the initial size towards the category's mean size, one per
+    /// sample: `s0 = s + λ (mean − s)` before the size noise, as a detector's regressed
+    /// size (0: none, the release).
+    #[serde(default = "no_pull")]
+    pub size_pull: Vec<f64>,
+    /// The mean size per category in class-id order (the train instances'); needed when
+    /// a pull level is not 0.
+    #[serde(default)]
+    pub mean_size: Vec<[f64; 3]>,
+}
+
+fn isotropic() -> f64 {
+    1.0
+}
+
+fn no_pull() -> Vec<f64> {
+    vec![0.0]
 }
 
 impl InitNoise {
@@ -41,6 +62,9 @@ impl InitNoise {
             trans_std_m: vec![0.02, 0.01, 0.005],
             size_std_m: vec![0.01, 0.005, 0.002],
             size_std_rel: vec![0.0],
+            trans_z_stretch: isotropic(),
+            size_pull: no_pull(),
+            mean_size: Vec::new(),
         }
     }
 
@@ -64,7 +88,16 @@ impl InitNoise {
             trans_std_m: vec![0.04, 0.02, 0.01, 0.005],
             size_std_m: vec![0.01, 0.005, 0.002],
             size_std_rel: vec![0.15, 0.08, 0.0],
+            ..InitNoise::release()
         }
+    }
+
+    /// [`InitNoise::widened`] with a detector's error shapes (issue 13): translation
+    /// errors 1.5 times larger along the viewing ray, and in two of three samples the
+    /// size pulled 30 or 60 % of the way towards `mean_size` (per category, class-id
+    /// order), as a category-level detector regresses it.
+    pub fn detector(mean_size: Vec<[f64; 3]>) -> InitNoise {
+        InitNoise { trans_z_stretch: 1.5, size_pull: vec![0.0, 0.3, 0.6], mean_size, ..InitNoise::widened() }
     }
 
     /// Checks the lists are non-empty and every level finite and non-negative.
@@ -83,11 +116,30 @@ impl InitNoise {
         if !(self.rot_max_deg > 0.0 && self.rot_max_deg <= 180.0) {
             return Err(format!("the largest rotation noise must be in (0, 180] degrees, got {}", self.rot_max_deg));
         }
+        if !(self.trans_z_stretch.is_finite() && self.trans_z_stretch > 0.0) {
+            return Err(format!("the translation noise's z stretch must be finite and > 0, got {}", self.trans_z_stretch));
+        }
+        if self.size_pull.is_empty() || self.size_pull.iter().any(|l| !(0.0..=1.0).contains(l)) {
+            return Err(format!("size pull levels must be a non-empty list of values in [0, 1], got {:?}", self.size_pull));
+        }
+        if self.pulls() && self.mean_size.len() != Category::ALL.len() {
+            return Err(format!("a size pull needs the mean size of all {} categories, got {}", Category::ALL.len(), self.mean_size.len()));
+        }
+        if self.mean_size.iter().flatten().any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(format!("mean sizes must be finite and > 0, got {:?}", self.mean_size));
+        }
         Ok(())
     }
 
-    /// Draws an initial estimate around `gt`.
-    pub fn sample<R: Rng + ?Sized>(&self, gt: &PoseEstimate, rng: &mut R) -> PoseEstimate {
+    /// Whether any size pull level is not 0.
+    fn pulls(&self) -> bool {
+        self.size_pull.iter().any(|&l| l != 0.0)
+    }
+
+    /// Draws an initial estimate around `gt`, an object of `category`. The noise of the
+    /// release's and the widened levels draws exactly what it drew before the detector
+    /// shapes existed, so runs resume and reproduce unchanged.
+    pub fn sample<R: Rng + ?Sized>(&self, gt: &PoseEstimate, category: Category, rng: &mut R) -> PoseEstimate {
         let pick = |l: &[f64], rng: &mut R| l[rng.random_range(0..l.len())];
         let rot_std = pick(&self.rot_std_deg, rng).to_radians();
         let max = self.rot_max_deg.to_radians();
@@ -99,11 +151,19 @@ impl InitNoise {
         };
         let delta = Rotation3::from_axis_angle(&random_axis(rng), angle).into_inner();
         let t_std = pick(&self.trans_std_m, rng);
-        let dt = Vector3::from_fn(|_, _| t_std * rng.sample::<f64, _>(StandardNormal));
+        let mut dt = Vector3::from_fn(|_, _| t_std * rng.sample::<f64, _>(StandardNormal));
+        dt.z *= self.trans_z_stretch;
         let s_abs = pick(&self.size_std_m, rng);
         let s_rel = pick(&self.size_std_rel, rng);
+        let centre = match self.mean_size.get(category.index()) {
+            Some(mean) if self.pulls() => {
+                let pull = pick(&self.size_pull, rng);
+                gt.size + (Vector3::from(*mean) - gt.size) * pull
+            }
+            _ => gt.size,
+        };
         let size = Vector3::from_fn(|i, _| {
-            let noisy = gt.size[i] * (1.0 + s_rel * rng.sample::<f64, _>(StandardNormal))
+            let noisy = centre[i] * (1.0 + s_rel * rng.sample::<f64, _>(StandardNormal))
                 + s_abs * rng.sample::<f64, _>(StandardNormal);
             // Keep every extent a usable, positive size.
             noisy.max(0.3 * gt.size[i])
@@ -237,7 +297,7 @@ mod tests {
         let g = gt();
         let mut turned = 0;
         for _ in 0..200 {
-            let e = noise.sample(&g, &mut rng);
+            let e = noise.sample(&g, Category::Bottle, &mut rng);
             assert_eq!((e.translation, e.size), (g.translation, g.size));
             turned += (Rotation3::from_matrix_unchecked(e.rotation * g.rotation.transpose()).angle() > 1e-3) as usize;
         }
@@ -253,7 +313,7 @@ mod tests {
         let (mut over20, mut over5cm, mut size20) = (0, 0, 0);
         let n = 4000;
         for _ in 0..n {
-            let e = noise.sample(&g, &mut rng);
+            let e = noise.sample(&g, Category::Bottle, &mut rng);
             let ang = Rotation3::from_matrix_unchecked(e.rotation * g.rotation.transpose()).angle().to_degrees();
             assert!(ang <= 75.0 + 1e-9);
             over20 += (ang > 20.0) as usize;
@@ -266,6 +326,38 @@ mod tests {
             assert!(k > n / 50 && k < n / 2, "{what}: {k} of {n}");
         }
         assert!(InitNoise { rot_std_deg: vec![], ..noise }.validate().is_err());
+    }
+
+    #[test]
+    fn detector_noise_stretches_depth_and_pulls_sizes_to_the_mean() {
+        let mean = [0.3, 0.1, 0.3];
+        let mut means = vec![[1.0; 3]; 6];
+        means[Category::Camera.index()] = mean;
+        let noise = InitNoise::detector(means.clone());
+        noise.validate().unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let g = gt();
+        let (mut lateral, mut depth, mut towards, n) = (0.0, 0.0, 0usize, 3000);
+        for _ in 0..n {
+            let e = noise.sample(&g, Category::Camera, &mut rng);
+            let dt = e.translation - g.translation;
+            lateral += dt.x.abs() + dt.y.abs();
+            depth += 2.0 * dt.z.abs();
+            // x and z of the mean are larger than the true size, y smaller.
+            towards += (e.size.x > g.size.x && e.size.y < g.size.y && e.size.z > g.size.z) as usize;
+        }
+        assert!((depth / lateral - 1.5).abs() < 0.1, "depth/lateral error ratio {}", depth / lateral);
+        // Two in three samples are pulled; unpulled ones go that way by chance 1/8 of the time.
+        assert!(towards > n / 2 && towards < 9 * n / 10, "{towards} of {n} pulled towards the mean");
+        // Without a pull or a stretch the fields draw nothing: the widened draws are unchanged.
+        let off = InitNoise { mean_size: means, ..InitNoise::widened() };
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(5), ChaCha8Rng::seed_from_u64(5));
+        for _ in 0..50 {
+            let (x, y) = (InitNoise::widened().sample(&g, Category::Camera, &mut a), off.sample(&g, Category::Camera, &mut b));
+            assert_eq!((x.rotation, x.translation, x.size), (y.rotation, y.translation, y.size));
+        }
+        assert!(InitNoise { mean_size: vec![], ..noise.clone() }.validate().is_err());
+        assert!(InitNoise { size_pull: vec![1.5], ..noise }.validate().is_err());
     }
 
     #[test]
