@@ -7,9 +7,10 @@
 //! tile is 1 KiB of contiguous memory, so a tile load reads 16 consecutive cache lines.
 //! Loading tiles straight from row-major matrices instead strides by the row length,
 //! and at rows of 4 KiB (1024 columns) all 16 lines of a tile fall into one L1 set.
-//! Packing costs O(M·K + K·N) against the product's O(M·N·K). Rust has no stable AMX intrinsics, so the few tile instructions
-//! are inline assembly; the compiler never allocates tile registers itself, so they are
-//! free between the assembly blocks of one kernel call on one thread.
+//! Packing costs O(M·K + K·N) against the product's O(M·N·K). Rust has no stable AMX
+//! intrinsics, so the few tile instructions are inline assembly; the compiler never
+//! allocates tile registers itself, so they are free between the assembly blocks of one
+//! task on one thread.
 //!
 //! Linux grants a process the tile state only on request
 //! (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`); [`available`] asks once and
