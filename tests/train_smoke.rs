@@ -11,7 +11,7 @@ use georef::synth::{observe, ModelLibrary, SensorNoise, Split};
 use georef::train::batch::{make_batch, Batch, Sample};
 use georef::train::checkpoint::{self, RunState};
 use georef::train::data::is_symmetric;
-use georef::train::init::initialize;
+use georef::train::init::{initialize, load_resized_point_slots};
 use georef::train::loss::RotLoss;
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
@@ -229,4 +229,51 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
     let (mut vm3, _, mut opt3) = fresh(&other, 1);
     let err = checkpoint::load(&ck, &mut vm3, Some(&mut opt3)).unwrap_err().to_string();
     assert!(err.contains("model.safetensors"), "{err}");
+}
+
+#[test]
+fn weights_move_to_another_point_count_with_their_slot_weights_resampled() {
+    let small = tiny();
+    let (vm, _, _) = fresh(&small, 5);
+    // Distinct slot weights, so a wrong mapping shows.
+    for (name, var) in vm.data().lock().unwrap().iter() {
+        if name.ends_with("conv_p.weight") {
+            let n = var.as_tensor().elem_count();
+            let w: Vec<f32> = (0..n).map(|i| 1.0 + i as f32).collect();
+            var.set(&Tensor::from_vec(w, var.as_tensor().shape(), &Device::Cpu).unwrap()).unwrap();
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("small.safetensors");
+    vm.save(&file).unwrap();
+
+    let large = Config { num_points: 2 * small.num_points, ..small.clone() };
+    let (big, _, _) = fresh(&large, 6);
+    let resized = load_resized_point_slots(&big, &file, small.num_points, large.num_points).unwrap();
+    assert_eq!(resized.len(), 4, "{resized:?}");
+    let (old, new) = (all_values(&vm), all_values(&big));
+    let n = small.num_points;
+    for ((name, a), (name_b, b)) in old.iter().zip(&new) {
+        assert_eq!(name, name_b);
+        if !name.ends_with("conv_p.weight") {
+            assert_eq!(a, b, "{name} changed");
+            continue;
+        }
+        assert_eq!(b.len(), 4 * n);
+        for j in 0..2 * n {
+            assert_eq!(b[j], a[j % n] * 0.5, "{name}: observed slot {j}");
+        }
+        for i in 0..2 * n {
+            let want = if i < n { a[n + i] } else { 0.0 };
+            assert_eq!(b[2 * n + i], want, "{name}: prior slot {i}");
+        }
+    }
+    // The sum over observed slots is kept: the same mean feature gives the same output.
+    let sum = |w: &[f32], k: usize| w[..k].iter().sum::<f32>();
+    let (a, b) = (&old.iter().find(|(k, _)| k.ends_with("conv_p.weight")).unwrap().1, &new.iter().find(|(k, _)| k.ends_with("conv_p.weight")).unwrap().1);
+    assert!((sum(a, n) - sum(b, 2 * n)).abs() < 1e-3);
+
+    // A file whose slots fit neither count is refused with the variable's name.
+    let err = load_resized_point_slots(&big, &file, small.num_points + 1, large.num_points).unwrap_err();
+    assert!(err.to_string().contains("conv_p.weight"), "{err}");
 }

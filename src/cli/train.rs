@@ -13,7 +13,7 @@ use georef::geometry::Category;
 use georef::train::bags::{file_identities, BagReport, BagSet};
 use georef::train::data::{held_out_objects, sensor_variants, CategoryWeighted, Mixture, RenderedScenes, SceneSource};
 use georef::train::source::TrainingData;
-use georef::train::init::initialize;
+use georef::train::init::{initialize, load_resized_point_slots};
 use georef::train::noise::{Augment, InitNoise};
 use georef::train::optim::{AdamW, AdamWConfig, Schedule};
 use georef::train::run::{last_dir, run as run_training, RunOptions};
@@ -38,6 +38,11 @@ pub struct Args {
     /// A model config JSON instead of a preset.
     #[arg(long)]
     model_config: Option<PathBuf>,
+    /// Points per cloud (observed and prior) instead of the preset's or config's; with
+    /// `--init-from` a network of another point count, the heads' point-slot weights
+    /// are resampled (`train::init::load_resized_point_slots`).
+    #[arg(long)]
+    num_points: Option<usize>,
     /// Seed of data, noise, augmentation and initial weights.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -277,6 +282,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (None, "paper") => Config::paper(),
         (None, other) => bail!("unknown preset {other:?} (expected compact or paper)"),
     };
+    let model_cfg = match args.num_points {
+        Some(n) => {
+            let cfg = Config { num_points: n, ..model_cfg };
+            cfg.validate().context("--num-points")?;
+            cfg
+        }
+        None => model_cfg,
+    };
     let models_dir = args.models.clone().unwrap_or_else(ModelLibrary::default_dir);
     let noise = match args.noise.as_str() {
         "widened" => InitNoise::widened(),
@@ -396,12 +409,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let (weights, config) = init_files(dir);
                 let saved_cfg = Config::load(&config)
                     .with_context(|| format!("reading the model config of {}", dir.display()))?;
-                if saved_cfg != model_cfg {
-                    bail!("{} holds another model config than --preset/--model-config", dir.display());
+                let same_but_points = Config { num_points: model_cfg.num_points(), ..saved_cfg.clone() };
+                if same_but_points != model_cfg {
+                    bail!("{} holds another model config than --preset/--model-config (only num_points may differ)", dir.display());
                 }
-                varmap
-                    .load(&weights)
-                    .with_context(|| format!("loading the weights of {}", dir.display()))?;
+                if saved_cfg.num_points() == model_cfg.num_points() {
+                    varmap
+                        .load(&weights)
+                        .with_context(|| format!("loading the weights of {}", dir.display()))?;
+                } else {
+                    let resized = load_resized_point_slots(&varmap, &weights, saved_cfg.num_points(), model_cfg.num_points())
+                        .with_context(|| format!("loading the weights of {} with their point slots resized", dir.display()))?;
+                    tracing::info!(from = saved_cfg.num_points(), to = model_cfg.num_points(), variables = resized.len(), "point slots resized");
+                }
                 tracing::info!(from = %dir.display(), "fine-tuning");
             }
             None => initialize(&varmap, args.seed)?,

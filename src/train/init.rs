@@ -82,3 +82,51 @@ pub fn initialize(varmap: &VarMap, seed: u64) -> Result<()> {
     }
     Ok(())
 }
+
+/// Loads the weights of a network built for `from_points` points per cloud into
+/// `varmap`, built for `to_points`: every variable is copied unchanged except the heads'
+/// point-slot weightings `conv_p`, whose 2N slots are resampled so that the new network
+/// starts out computing what the old one did:
+/// - observed slots are exchangeable (the points are a random draw from the cloud, and
+///   the trained weights are nearly uniform over them), so slot j takes old slot
+///   `j mod from` scaled by `from / to`: the weighted sum keeps its expected value;
+/// - prior slots are not (slot i is always the category prior's i-th point), so the
+///   first `min(from, to)` keep their weights and any new ones start at 0.
+///
+/// What the slot weights cannot absorb is that a denser cloud has smaller k-neighbour
+/// patches; fine-tuning has to. Returns the names of the resized variables.
+pub fn load_resized_point_slots(varmap: &VarMap, weights: &std::path::Path, from_points: usize, to_points: usize) -> Result<Vec<String>> {
+    let saved = candle_core::safetensors::load(weights, &candle_core::Device::Cpu)?;
+    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("poisoned var map".into()))?;
+    let mut resized = Vec::new();
+    for (name, var) in data.iter() {
+        let old = saved
+            .get(name)
+            .ok_or_else(|| candle_core::Error::Msg(format!("{} has no `{name}`", weights.display())))?;
+        let t = var.as_tensor();
+        let value = if name.ends_with("conv_p.weight") {
+            let w = old.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+            if w.len() != 2 * from_points || t.elem_count() != 2 * to_points {
+                return Err(candle_core::Error::Msg(format!(
+                    "`{name}` has {} slots, expected {} (saved) and {} (new) for {from_points} → {to_points} points",
+                    w.len(),
+                    2 * from_points,
+                    t.elem_count()
+                )));
+            }
+            let scale = from_points as f32 / to_points as f32;
+            let observed = (0..to_points).map(|j| w[j % from_points] * scale);
+            let prior = (0..to_points).map(|i| if i < from_points { w[from_points + i] } else { 0.0 });
+            resized.push(name.clone());
+            Tensor::from_vec(observed.chain(prior).collect::<Vec<f32>>(), t.shape(), t.device())?
+        } else {
+            old.clone()
+        };
+        if value.shape() != t.shape() {
+            return Err(candle_core::Error::Msg(format!("`{name}`: saved shape {:?}, the network's {:?}", value.shape(), t.shape())));
+        }
+        var.set(&value.to_dtype(t.dtype())?.to_device(t.device())?)?;
+    }
+    resized.sort();
+    Ok(resized)
+}
