@@ -1,0 +1,107 @@
+//! Probes a trained model's translation head: when the observed object moves by 1 cm
+//! (estimate fixed), the refined translation should move by 1 cm with it; when the
+//! estimate moves by 1 cm (object fixed), the refined translation should not move.
+//! Per category, as medians over held-out objects of the train instances; docs/training.md
+//! ("Session 14") reports it for the shipped model.
+//!
+//! ```sh
+//! cargo run --release --example translation_probe -- config/models/georef.safetensors
+//! ```
+
+use anyhow::Context;
+use candle_core::Device;
+use georef::geometry::{Camera, Category, PoseEstimate};
+use georef::model::{Config, GeoRef};
+use georef::priors::Priors;
+use georef::refine::update::update_translation;
+use georef::synth::{ModelLibrary, SceneConfig, Split};
+use georef::train::batch::{make_batch, Sample};
+use georef::train::data::held_out_objects;
+use georef::train::noise::{Augment, InitNoise};
+use georef::train::pose::focalize;
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::path::PathBuf;
+
+/// The probe's shift (metres), along each camera axis in turn.
+const SHIFT_M: f64 = 0.01;
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn main() -> anyhow::Result<()> {
+    let weights = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "config/models/georef.safetensors".into()));
+    let device = Device::Cpu;
+    let cfg = Config::load(&Config::path_beside(&weights)).context("reading the model config beside the weights")?;
+    let net = GeoRef::load(&cfg, &weights, &device)?;
+    let library = ModelLibrary::load(&ModelLibrary::default_dir())?;
+    let priors = Priors::load_dir(&Priors::shipped_dir())?;
+    let camera = Camera::REAL275;
+    // Train instances as the training runs' held-out set draws them, more frames of them.
+    let scene = SceneConfig { split: Split::Train, seed: 1 ^ 0x4_e1d0, max_points: 1200, ..SceneConfig::default() };
+    let objects = held_out_objects(&scene, &library, 24)?;
+
+    // The translation one step refines to; the sampling seed is fixed so that two calls
+    // differ only by what the caller changed.
+    let refined = |s: &Sample, init: &PoseEstimate| -> anyhow::Result<Vector3<f64>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let b = make_batch(
+            std::slice::from_ref(s),
+            Some(std::slice::from_ref(init)),
+            &priors,
+            cfg.num_points,
+            &InitNoise::release(),
+            &Augment::none(),
+            &mut rng,
+            &device,
+        )?;
+        let (obs, prior) = focalize(&b.initial, &b.observed, &b.prior_unit)?;
+        let out = net.forward(&obs, &prior, &b.initial.size)?;
+        let v = out.dt.flatten_all()?.to_vec1::<f32>()?;
+        update_translation(&init.translation, &[v[0] as f64, v[1] as f64, v[2] as f64], camera.fx, camera.fy)
+            .map_err(anyhow::Error::msg)
+    };
+
+    println!("per axis (x, y, z of the camera): how far the refined translation moves, as a share of a {SHIFT_M} m shift");
+    println!("class       n   object moved (ideal 1)      estimate moved (ideal 0)    |dt| before → after one step, cm");
+    for category in Category::ALL {
+        let mine: Vec<&(Sample, PoseEstimate)> = objects.iter().filter(|(s, _)| s.category == category).collect();
+        if mine.is_empty() {
+            continue;
+        }
+        let (mut follow, mut stay) = (vec![Vec::new(); 3], vec![Vec::new(); 3]);
+        let (mut before, mut after) = (Vec::new(), Vec::new());
+        for (sample, init) in mine.iter().map(|p| (&p.0, &p.1)) {
+            let t0 = refined(sample, init)?;
+            before.push((init.translation - sample.gt.translation).norm() * 100.0);
+            after.push((t0 - sample.gt.translation).norm() * 100.0);
+            for axis in 0..3 {
+                let shift = Vector3::ith(axis, SHIFT_M);
+                let mut moved = sample.clone();
+                moved.points = sample.points.iter().map(|p| Point3::from(p.coords + shift.cast::<f32>())).collect();
+                follow[axis].push((refined(&moved, init)? - t0)[axis] / SHIFT_M);
+                let est = PoseEstimate { translation: init.translation + shift, ..*init };
+                stay[axis].push((refined(sample, &est)? - t0)[axis] / SHIFT_M);
+            }
+        }
+        let m = |v: &mut Vec<Vec<f64>>| [median(&mut v[0]), median(&mut v[1]), median(&mut v[2])];
+        let (f, s) = (m(&mut follow), m(&mut stay));
+        println!(
+            "{:<8} {:>4}   {:>6.2} {:>6.2} {:>6.2}        {:>6.2} {:>6.2} {:>6.2}        {:.2} → {:.2}",
+            category.name(),
+            mine.len(),
+            f[0],
+            f[1],
+            f[2],
+            s[0],
+            s[1],
+            s[2],
+            median(&mut before),
+            median(&mut after)
+        );
+    }
+    Ok(())
+}
