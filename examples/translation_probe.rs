@@ -1,7 +1,9 @@
 //! Probes a trained model's translation head: when the observed object moves by 1 cm
 //! (estimate fixed), the refined translation should move by 1 cm with it; when the
 //! estimate moves by 1 cm (object fixed), the refined translation should not move.
-//! Per category, as medians over held-out objects of the train instances; docs/training.md
+//! Per category, as medians over held-out objects of the train instances, and for the
+//! halves of each category whose observed points span more or less of the box (the mean
+//! over the object's axes of the points' extent over the box's); docs/training.md
 //! ("Session 14") reports it for the shipped model.
 //!
 //! ```sh
@@ -42,7 +44,7 @@ fn main() -> anyhow::Result<()> {
     let camera = Camera::REAL275;
     // Train instances as the training runs' held-out set draws them, more frames of them.
     let scene = SceneConfig { split: Split::Train, seed: 1 ^ 0x4_e1d0, max_points: 1200, ..SceneConfig::default() };
-    let objects = held_out_objects(&scene, &library, 24)?;
+    let objects = held_out_objects(&scene, &library, 48)?;
 
     // The translation one step refines to; the sampling seed is fixed so that two calls
     // differ only by what the caller changed.
@@ -65,43 +67,78 @@ fn main() -> anyhow::Result<()> {
             .map_err(anyhow::Error::msg)
     };
 
+    // How much of its box an object's observed points span: near 1 when the view shows
+    // the whole extent along every object axis. Points outside the box (mask leakage,
+    // flying pixels) are left out, or they would make every view look complete.
+    let spanned = |s: &Sample| -> f64 {
+        let local: Vec<Vector3<f64>> = s
+            .points
+            .iter()
+            .map(|p| s.gt.rotation.transpose() * (p.coords.cast::<f64>() - s.gt.translation))
+            .filter(|v| (0..3).all(|i| v[i].abs() <= 0.5 * s.gt.size[i]))
+            .collect();
+        if local.is_empty() {
+            return 0.0;
+        }
+        (0..3)
+            .map(|i| {
+                let (lo, hi) = local.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v[i]), hi.max(v[i])));
+                ((hi - lo) / s.gt.size[i]).min(1.0)
+            })
+            .sum::<f64>()
+            / 3.0
+    };
+
     println!("per axis (x, y, z of the camera): how far the refined translation moves, as a share of a {SHIFT_M} m shift");
-    println!("class       n   object moved (ideal 1)      estimate moved (ideal 0)    |dt| before → after one step, cm");
+    println!("class, box spanned        n   object moved (ideal 1)      estimate moved (ideal 0)    |dt| before → after one step, cm");
     for category in Category::ALL {
-        let mine: Vec<&(Sample, PoseEstimate)> = objects.iter().filter(|(s, _)| s.category == category).collect();
-        if mine.is_empty() {
+        let mut all: Vec<(f64, &(Sample, PoseEstimate))> =
+            objects.iter().filter(|(s, _)| s.category == category).map(|o| (spanned(&o.0), o)).collect();
+        if all.is_empty() {
             continue;
         }
-        let (mut follow, mut stay) = (vec![Vec::new(); 3], vec![Vec::new(); 3]);
-        let (mut before, mut after) = (Vec::new(), Vec::new());
-        for (sample, init) in mine.iter().map(|p| (&p.0, &p.1)) {
-            let t0 = refined(sample, init)?;
-            before.push((init.translation - sample.gt.translation).norm() * 100.0);
-            after.push((t0 - sample.gt.translation).norm() * 100.0);
-            for axis in 0..3 {
-                let shift = Vector3::ith(axis, SHIFT_M);
-                let mut moved = sample.clone();
-                moved.points = sample.points.iter().map(|p| Point3::from(p.coords + shift.cast::<f32>())).collect();
-                follow[axis].push((refined(&moved, init)? - t0)[axis] / SHIFT_M);
-                let est = PoseEstimate { translation: init.translation + shift, ..*init };
-                stay[axis].push((refined(sample, &est)? - t0)[axis] / SHIFT_M);
+        all.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let half = all.len() / 2;
+        let low = format!("{:.2}–{:.2}", all[0].0, all[half.saturating_sub(1)].0);
+        let high = format!("{:.2}–{:.2}", all[half].0, all[all.len() - 1].0);
+        let groups = [("all".to_string(), &all[..]), (low, &all[..half]), (high, &all[half..])];
+        for (label, group) in groups {
+            if group.is_empty() {
+                continue;
             }
+            let mine: Vec<&(Sample, PoseEstimate)> = group.iter().map(|(_, o)| *o).collect();
+            let (mut follow, mut stay) = (vec![Vec::new(); 3], vec![Vec::new(); 3]);
+            let (mut before, mut after) = (Vec::new(), Vec::new());
+            for (sample, init) in mine.iter().map(|p| (&p.0, &p.1)) {
+                let t0 = refined(sample, init)?;
+                before.push((init.translation - sample.gt.translation).norm() * 100.0);
+                after.push((t0 - sample.gt.translation).norm() * 100.0);
+                for axis in 0..3 {
+                    let shift = Vector3::ith(axis, SHIFT_M);
+                    let mut moved = sample.clone();
+                    moved.points = sample.points.iter().map(|p| Point3::from(p.coords + shift.cast::<f32>())).collect();
+                    follow[axis].push((refined(&moved, init)? - t0)[axis] / SHIFT_M);
+                    let est = PoseEstimate { translation: init.translation + shift, ..*init };
+                    stay[axis].push((refined(sample, &est)? - t0)[axis] / SHIFT_M);
+                }
+            }
+            let m = |v: &mut Vec<Vec<f64>>| [median(&mut v[0]), median(&mut v[1]), median(&mut v[2])];
+            let (f, s) = (m(&mut follow), m(&mut stay));
+            println!(
+                "{:<8} {:<12} {:>5}   {:>6.2} {:>6.2} {:>6.2}        {:>6.2} {:>6.2} {:>6.2}        {:.2} → {:.2}",
+                category.name(),
+                label,
+                mine.len(),
+                f[0],
+                f[1],
+                f[2],
+                s[0],
+                s[1],
+                s[2],
+                median(&mut before),
+                median(&mut after)
+            );
         }
-        let m = |v: &mut Vec<Vec<f64>>| [median(&mut v[0]), median(&mut v[1]), median(&mut v[2])];
-        let (f, s) = (m(&mut follow), m(&mut stay));
-        println!(
-            "{:<8} {:>4}   {:>6.2} {:>6.2} {:>6.2}        {:>6.2} {:>6.2} {:>6.2}        {:.2} → {:.2}",
-            category.name(),
-            mine.len(),
-            f[0],
-            f[1],
-            f[2],
-            s[0],
-            s[1],
-            s[2],
-            median(&mut before),
-            median(&mut after)
-        );
     }
     Ok(())
 }
