@@ -1,6 +1,7 @@
-//! Probes a trained model's translation head: when the observed object moves by 1 cm
-//! (estimate fixed), the refined translation should move by 1 cm with it; when the
-//! estimate moves by 1 cm (object fixed), the refined translation should not move.
+//! Probes a trained model's translation, one step of the refiner as the node runs it:
+//! when the observed object moves by 1 cm (estimate fixed), the refined translation
+//! should move by 1 cm with it; when the estimate moves by 1 cm (object fixed), the
+//! refined translation should not move.
 //! Per category, as medians over held-out objects of the train instances, and for the
 //! halves of each category whose observed points span more or less of the box (the mean
 //! over the object's axes of the points' extent over the box's); docs/training.md
@@ -15,15 +16,11 @@ use candle_core::Device;
 use georef::geometry::{Camera, Category, PoseEstimate};
 use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
-use georef::refine::update::update_translation;
+use georef::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
 use georef::synth::{ModelLibrary, SceneConfig, Split};
-use georef::train::batch::{make_batch, Sample};
+use georef::train::batch::Sample;
 use georef::train::data::held_out_objects;
-use georef::train::noise::{Augment, InitNoise};
-use georef::train::pose::focalize;
 use nalgebra::{Point3, Vector3};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
 
 /// The probe's shift (metres), along each camera axis in turn.
@@ -46,25 +43,14 @@ fn main() -> anyhow::Result<()> {
     let scene = SceneConfig { split: Split::Train, seed: 1 ^ 0x4_e1d0, max_points: 1200, ..SceneConfig::default() };
     let objects = held_out_objects(&scene, &library, 48)?;
 
-    // The translation one step refines to; the sampling seed is fixed so that two calls
-    // differ only by what the caller changed.
+    // The translation one step of the product's refiner gives; the sampling seed is
+    // fixed so that two calls differ only by what the caller changed.
+    let refiner = GeoRefRefiner::new(net, priors, device);
     let refined = |s: &Sample, init: &PoseEstimate| -> anyhow::Result<Vector3<f64>> {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let b = make_batch(
-            std::slice::from_ref(s),
-            Some(std::slice::from_ref(init)),
-            &priors,
-            cfg.num_points,
-            &InitNoise::release(),
-            &Augment::none(),
-            &mut rng,
-            &device,
-        )?;
-        let (obs, prior) = focalize(&b.initial, &b.observed, &b.prior_unit)?;
-        let out = net.forward(&obs, &prior, &b.initial.size)?;
-        let v = out.dt.flatten_all()?.to_vec1::<f32>()?;
-        update_translation(&init.translation, &[v[0] as f64, v[1] as f64, v[2] as f64], camera.fx, camera.fy)
-            .map_err(anyhow::Error::msg)
+        let detection = Detection { id: String::new(), class: s.category.name().into(), initial: *init, points: s.points.clone() };
+        let mut out = refiner.refine_batch(&camera, &[detection], &RefineOptions { iterations: 1, seed: 1 });
+        let r = out.pop().context("no result")?.map_err(|e| anyhow::anyhow!("{:?}: {}", e.code, e.reason))?;
+        Ok(r.trajectory.last().context("an empty trajectory")?.translation)
     };
 
     // How much of its box an object's observed points span: near 1 when the view shows
