@@ -177,6 +177,7 @@ fn a_checkpoint_round_trips_and_a_resumed_run_continues_identically() {
         clip_grad: Some(1.0),
         output_gains: georef::train::trainer::OutputGains { xy: 50.0, z: 0.2, size: 0.2, rot: 3.0 },
         rot_loss: RotLoss::Columns,
+        trans_loss_weight: 1.0,
     };
     // Every head's output conv takes its factor (an unknown name would be an error).
     georef::train::trainer::apply_lr_gains(&mut opt, &train).unwrap();

@@ -115,6 +115,11 @@ pub struct Args {
     /// `1 − cos θ`) or `columns` (L1 of the rotation's columns, linear in the angle).
     #[arg(long, value_enum, default_value = "angular")]
     rot_loss: RotLoss,
+    /// Weight of the translation terms in the loss (the release: 1). Above 1 it
+    /// strengthens the weakest signal the shared features get (docs/training.md,
+    /// "Session 15").
+    #[arg(long, default_value_t = 1.0)]
+    trans_loss_weight: f64,
     /// Initial-pose noise: `widened` (covers SPD-like errors), `detector` (widened, with
     /// depth-stretched translation errors and sizes pulled towards the train instances'
     /// mean size), `release`, or `rotation` (the release's rotation noise, exact
@@ -312,6 +317,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !(0.0..=1.0).contains(&args.synthetic_share) {
         bail!("--synthetic-share must lie in [0, 1]");
     }
+    if !(args.trans_loss_weight.is_finite() && args.trans_loss_weight > 0.0) {
+        bail!("--trans-loss-weight {} must be finite and positive", args.trans_loss_weight);
+    }
     let bags = if args.bags.is_empty() {
         None
     } else {
@@ -367,6 +375,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         clip_grad: (args.clip_grad > 0.0).then_some(args.clip_grad),
         output_gains: OutputGains { xy: args.lr_gain_xy, z: args.lr_gain_z, size: args.lr_gain_size, rot: args.lr_gain_rot },
         rot_loss: args.rot_loss,
+        trans_loss_weight: args.trans_loss_weight,
     };
     let needs_scenes = bags.is_none() || args.synthetic_share > 0.0 || validation.is_none();
     let library = if needs_scenes {

@@ -33,6 +33,26 @@ pub enum RotLoss {
     Columns,
 }
 
+/// How a step's losses are combined: the rotation loss of the non-symmetric entries and
+/// the weight of the two translation terms (the release: `angular`, 1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossSpec {
+    /// The non-symmetric entries' rotation loss.
+    pub rot: RotLoss,
+    /// Factor on `trans_xy` and `trans_z` in the total. Their L1 in metres is a tenth of
+    /// the rotation term, and the xy gradient reaches the features only through
+    /// `z / f` (metres per pixel of `vx`, `vy`), so translation is the weakest signal
+    /// the shared features get; a weight above 1 strengthens it.
+    pub trans_weight: f64,
+}
+
+impl From<RotLoss> for LossSpec {
+    /// That rotation loss with the release's translation weight (1).
+    fn from(rot: RotLoss) -> LossSpec {
+        LossSpec { rot, trans_weight: 1.0 }
+    }
+}
+
 /// One step's losses, each a scalar tensor, and their sum.
 #[derive(Debug, Clone)]
 pub struct StepLoss {
@@ -46,7 +66,8 @@ pub struct StepLoss {
     pub trans_z: Tensor,
     /// L1 of the size.
     pub size: Tensor,
-    /// The sum of the above (all weights 1, as the release).
+    /// The sum of the above, the translation terms weighted by
+    /// [`LossSpec::trans_weight`] (all weights 1 in the release).
     pub total: Tensor,
 }
 
@@ -63,7 +84,7 @@ pub struct LossValues {
     pub trans_z: f64,
     /// Size.
     pub size: f64,
-    /// Sum.
+    /// Weighted sum (see [`StepLoss::total`]).
     pub total: f64,
 }
 
@@ -110,8 +131,9 @@ fn rotations_tensor(r: &[Matrix3<f64>], device: &Device) -> Result<Tensor> {
 }
 
 /// The losses of one step's estimate `est` against `target`, on the unit-box prior
-/// points `prior_unit` (B, N, 3), with `rot_loss` for the non-symmetric entries.
-pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor, rot_loss: RotLoss) -> Result<StepLoss> {
+/// points `prior_unit` (B, N, 3), combined as `spec` says.
+pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor, spec: impl Into<LossSpec>) -> Result<StepLoss> {
+    let spec = spec.into();
     let device = est.rotation.device();
     let b = target.rotation.len();
     // The symmetric ground truth depends on the estimate only through a choice of
@@ -136,7 +158,7 @@ pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor, rot_loss
     let gt_pts = scaled_rotated(&gt_rt, &target.size, prior_unit)?;
     let point = (pred_pts - gt_pts)?.abs()?.mean_all()?.affine(3.0, 0.0)?;
 
-    let non_sym = match rot_loss {
+    let non_sym = match spec.rot {
         // 1 − cos θ = (3 − tr(Rᵀ R_gt)) / 2 (smooth at θ = 0, unlike acos).
         RotLoss::Angular => (&est.rotation * &gt_rt)?.sum(D::Minus1)?.sum(D::Minus1)?.affine(-0.5, 1.5)?,
         RotLoss::Columns => (&est.rotation - &gt_rt)?.abs()?.flatten_from(1)?.mean(1)?,
@@ -151,7 +173,8 @@ pub fn step_loss(est: &PoseBatch, target: &Target, prior_unit: &Tensor, rot_loss
     let trans_xy = dt.narrow(1, 0, 2)?.mean_all()?;
     let trans_z = dt.narrow(1, 2, 1)?.mean_all()?;
     let size = (&est.size - &target.size)?.abs()?.mean_all()?;
-    let total = ((((&point + &rot)? + &trans_xy)? + &trans_z)? + &size)?;
+    let trans = (&trans_xy + &trans_z)?.affine(spec.trans_weight, 0.0)?;
+    let total = (((&point + &rot)? + trans)? + &size)?;
     Ok(StepLoss { point, rot, trans_xy, trans_z, size, total })
 }
 
@@ -195,6 +218,28 @@ mod tests {
         assert!(step_loss(&est, &sym_only, &prior, RotLoss::Columns).unwrap().values().unwrap().total.abs() < 1e-5);
         let v = step_loss(&est, &target, &prior, RotLoss::Angular).unwrap().values().unwrap();
         assert!(v.rot > 0.1 && v.point > 0.01, "{v:?}");
+    }
+
+    #[test]
+    fn the_translation_weight_scales_only_the_translation_terms_of_the_total() {
+        let dev = Device::Cpu;
+        let r = Rotation3::from_euler_angles(0.2, -0.4, 0.6).into_inner();
+        let s = Vector3::new(0.1, 0.15, 0.1);
+        let prior = Tensor::rand(-0.5f32, 0.5, (1, 32, 3), &dev).unwrap();
+        let target = Target {
+            rotation: vec![r],
+            translation: Tensor::from_vec(vec![0f32, 0.1, 0.8], (1, 3), &dev).unwrap(),
+            size: Tensor::from_vec(vec![0.1f32, 0.15, 0.1], (1, 3), &dev).unwrap(),
+            symmetric: vec![false],
+        };
+        let off = r * Rotation3::from_axis_angle(&Vector3::x_axis(), 0.2).into_inner();
+        let est = PoseBatch::from_nalgebra(&[off], &[Vector3::new(0.02, 0.09, 0.83)], &[s * 1.1], &dev).unwrap();
+        let one = step_loss(&est, &target, &prior, RotLoss::Columns).unwrap().values().unwrap();
+        let five = step_loss(&est, &target, &prior, LossSpec { rot: RotLoss::Columns, trans_weight: 5.0 }).unwrap().values().unwrap();
+        assert_eq!((one.point, one.rot, one.trans_xy, one.trans_z, one.size), (five.point, five.rot, five.trans_xy, five.trans_z, five.size));
+        let trans = one.trans_xy + one.trans_z;
+        assert!(trans > 0.01, "{one:?}");
+        assert!((five.total - one.total - 4.0 * trans).abs() < 1e-6, "{one:?} {five:?}");
     }
 
     #[test]

@@ -127,7 +127,7 @@ pub fn run<N: Network, E: Network, C: serde::Serialize>(
             // A stream of its own, so the choice does not shift the batch's randomness.
             StepSampling::Tail => iteration_rng(cfg.seed ^ 0x57e9, it).random_range(0..steps),
         };
-        let values = train_step(net, opt, &batch, steps, first_grad, lr, cfg.clip_grad, cfg.rot_loss, cfg.fx, cfg.fy)?;
+        let values = train_step(net, opt, &batch, steps, first_grad, lr, cfg.clip_grad, cfg.loss_spec(), cfg.fx, cfg.fy)?;
         drop(batch);
         if values.iter().any(|v| !v.total.is_finite()) {
             anyhow::bail!("the loss became non-finite at iteration {it}: {values:?}");

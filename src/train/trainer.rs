@@ -3,7 +3,7 @@
 //! AdamW update; periodic evaluation on a fixed held-out set, checkpoints.
 
 use super::batch::{make_batch, Batch, BatchError, Sample};
-use super::loss::{step_loss, LossValues, RotLoss};
+use super::loss::{step_loss, LossSpec, LossValues, RotLoss};
 use super::noise::{Augment, InitNoise};
 use super::optim::{AdamW, Schedule};
 use super::pose::{apply_update, focalize, PoseBatch};
@@ -65,6 +65,17 @@ pub struct TrainConfig {
     /// used the release's, `angular`).
     #[serde(default)]
     pub rot_loss: RotLoss,
+    /// The translation terms' weight in the loss (see [`LossSpec::trans_weight`]; runs
+    /// saved before the option existed used the release's, 1).
+    #[serde(default = "no_gain")]
+    pub trans_loss_weight: f64,
+}
+
+impl TrainConfig {
+    /// How this run combines a step's losses.
+    pub fn loss_spec(&self) -> LossSpec {
+        LossSpec { rot: self.rot_loss, trans_weight: self.trans_loss_weight }
+    }
 }
 
 /// Learning-rate factors for the rows of the heads' output convs.
@@ -164,11 +175,11 @@ pub fn unroll<N: Network + ?Sized>(
     net: &N,
     batch: &Batch,
     steps: usize,
-    rot_loss: RotLoss,
+    loss: impl Into<LossSpec>,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<(Tensor, Vec<LossValues>, Vec<PoseBatch>)> {
-    unroll_from(net, batch, steps, 0, rot_loss, fx, fy)
+    unroll_from(net, batch, steps, 0, loss, fx, fy)
 }
 
 /// [`unroll`] where only the steps from index `first_grad` on enter the returned
@@ -179,10 +190,11 @@ pub fn unroll_from<N: Network + ?Sized>(
     batch: &Batch,
     steps: usize,
     first_grad: usize,
-    rot_loss: RotLoss,
+    loss: impl Into<LossSpec>,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<(Tensor, Vec<LossValues>, Vec<PoseBatch>)> {
+    let loss = loss.into();
     let mut pose = batch.initial.clone();
     let mut total: Option<Tensor> = None;
     let mut values = Vec::with_capacity(steps);
@@ -196,7 +208,7 @@ pub fn unroll_from<N: Network + ?Sized>(
             out
         };
         let next = apply_update(&pose, &out, fx, fy)?;
-        let l = step_loss(&next, &batch.target, &batch.prior_unit, rot_loss)?;
+        let l = step_loss(&next, &batch.target, &batch.prior_unit, loss)?;
         values.push(l.values()?);
         if step >= first_grad {
             total = Some(match total {
@@ -224,11 +236,11 @@ pub fn train_step<N: Network + ?Sized>(
     first_grad: usize,
     lr: f64,
     clip: Option<f64>,
-    rot_loss: RotLoss,
+    loss: impl Into<LossSpec>,
     fx: f64,
     fy: f64,
 ) -> candle_core::Result<Vec<LossValues>> {
-    let (total, values, _) = unroll_from(net, batch, steps, first_grad, rot_loss, fx, fy)?;
+    let (total, values, _) = unroll_from(net, batch, steps, first_grad, loss, fx, fy)?;
     let grads = total.backward()?;
     opt.step_clipped(&grads, lr, clip)?;
     Ok(values)
