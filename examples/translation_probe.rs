@@ -5,7 +5,7 @@
 //! Per category, as medians over held-out objects of the train instances, and for the
 //! halves of each category whose observed points span more or less of the box (the mean
 //! over the object's axes of the points' extent over the box's); docs/training.md
-//! ("Session 14") reports it for the shipped model.
+//! ("Session 14" and "Session 15") reports it for the shipped model.
 //!
 //! It first prints what an estimator that reads only the observed points' centroid could
 //! at best follow (no network involved); `--scale` and `--cloud prior` separate the

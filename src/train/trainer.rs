@@ -67,7 +67,7 @@ pub struct TrainConfig {
     pub rot_loss: RotLoss,
     /// The translation terms' weight in the loss (see [`LossSpec::trans_weight`]; runs
     /// saved before the option existed used the release's, 1).
-    #[serde(default = "no_gain")]
+    #[serde(default = "unit_factor")]
     pub trans_loss_weight: f64,
 }
 
@@ -95,11 +95,11 @@ pub struct OutputGains {
     pub size: f64,
     /// `rot_head.rot_head_x` and `rot_head.rot_head_y`, all rows (runs saved before
     /// the option existed had none).
-    #[serde(default = "no_gain")]
+    #[serde(default = "unit_factor")]
     pub rot: f64,
 }
 
-fn no_gain() -> f64 {
+fn unit_factor() -> f64 {
     1.0
 }
 
