@@ -66,6 +66,17 @@ fn a_run_keeps_its_checkpoints_resumes_longer_and_a_kept_checkpoint_refines_a_ba
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("laptop lid turn 50"), "{}", String::from_utf8_lossy(&refused.stderr));
 
+    // The run records the release's translation weight unless told otherwise, and a
+    // weight that is not positive is refused before anything trains.
+    let state: Value = serde_json::from_str(&std::fs::read_to_string(run.join("last").join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["train"]["trans_loss_weight"], 1.0);
+    let mut bad = first.clone();
+    bad[2] = bad_run.to_str().unwrap();
+    bad.extend(["--trans-loss-weight", "0"]);
+    let refused = georef(&bad, dir);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--trans-loss-weight 0"), "{}", String::from_utf8_lossy(&refused.stderr));
+
     // A second start on the same directory is refused rather than overwriting the run.
     let again = georef(&first, dir);
     assert!(!again.status.success());
