@@ -39,8 +39,8 @@ pub enum RotLoss {
 pub struct LossSpec {
     /// The non-symmetric entries' rotation loss.
     pub rot: RotLoss,
-    /// Factor on `trans_xy` and `trans_z` in the total. Their L1 in metres is a tenth of
-    /// the rotation term, and the xy gradient reaches the features only through
+    /// Factor on `trans_xy` and `trans_z` in the total. Each one's L1 in metres is a sixth
+    /// to a tenth of the rotation term, and the xy gradient reaches the features only through
     /// `z / f` (metres per pixel of `vx`, `vy`), so translation is the weakest signal
     /// the shared features get; a weight above 1 strengthens it.
     pub trans_weight: f64,
