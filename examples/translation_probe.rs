@@ -136,10 +136,9 @@ fn centroid_shrinkage(objects: &[(Sample, PoseEstimate)]) {
 
 fn main() -> anyhow::Result<()> {
     let args = <Args as clap::Parser>::parse();
-    let weights = args.weights.clone();
     let device = Device::Cpu;
-    let cfg = Config::load(&Config::path_beside(&weights)).context("reading the model config beside the weights")?;
-    let net = GeoRef::load(&cfg, &weights, &device)?;
+    let cfg = Config::load(&Config::path_beside(&args.weights)).context("reading the model config beside the weights")?;
+    let net = GeoRef::load(&cfg, &args.weights, &device)?;
     let library = ModelLibrary::load(&ModelLibrary::default_dir())?;
     let priors = Priors::load_dir(&Priors::shipped_dir())?;
     let camera = Camera::REAL275;
