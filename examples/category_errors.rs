@@ -12,16 +12,14 @@
 
 use anyhow::Context;
 use candle_core::Device;
-use georef::bag::BagReader;
-use georef::frame::{parse_ground_truth, GroundTruthObject, Pairer, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
+use georef::calibrate::frames_with_truth;
+use georef::frame::GroundTruthObject;
 use georef::geometry::PoseEstimate;
 use georef::model::{Config, GeoRef};
-use georef::msgs::georef_msgs::ObjectCloudArray;
-use georef::msgs::sensor_msgs::CameraInfo;
-use georef::msgs::vision_msgs::Detection3DArray;
 use georef::priors::Priors;
+use georef::refine::gains::StepGains;
 use georef::refine::{GeoRefRefiner, PoseRefiner, RefineOptions};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 /// One error sample: rotation (degrees), translation (cm, camera frame), relative size.
@@ -56,36 +54,19 @@ fn main() -> anyhow::Result<()> {
     let iterations: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(4);
     let device = Device::Cpu;
     let cfg = Config::load(&Config::path_beside(&weights)).context("reading the model config beside the weights")?;
-    let refiner = GeoRefRefiner::new(GeoRef::load(&cfg, &weights, &device)?, Priors::load_dir(&Priors::shipped_dir())?, device);
+    // The step gains beside the weights apply, as in `georef replay`.
+    let refiner = GeoRefRefiner::new(GeoRef::load(&cfg, &weights, &device)?, Priors::load_dir(&Priors::shipped_dir())?, device)
+        .with_step_gains(StepGains::load_beside(&weights)?);
 
-    let mut pairer = Pairer::new(64);
-    let mut frames = Vec::new();
-    let mut truth: HashMap<(i32, u32, String), GroundTruthObject> = HashMap::new();
-    for msg in BagReader::open(&bag)? {
-        let msg = msg?;
-        match msg.topic() {
-            TOPIC_CAMERA_INFO => frames.extend(pairer.push_camera_info(&msg.decode::<CameraInfo>()?)),
-            TOPIC_OBJECT_CLOUDS => frames.extend(pairer.push_clouds(msg.decode::<ObjectCloudArray>()?)),
-            TOPIC_DETECTIONS => frames.extend(pairer.push_detections(msg.decode::<Detection3DArray>()?)),
-            TOPIC_GROUND_TRUTH => {
-                let g: Detection3DArray = msg.decode()?;
-                for o in parse_ground_truth(&g).0 {
-                    truth.insert((g.header.stamp.sec, g.header.stamp.nanosec, o.id.clone()), o);
-                }
-            }
-            _ => {}
-        }
-    }
-    frames.extend(pairer.finish());
+    let (frames, _) = frames_with_truth(&bag)?;
 
     // class (mugs split by handle visibility) → step → samples
     let mut by_class: BTreeMap<String, Vec<Vec<Errors>>> = BTreeMap::new();
     let options = RefineOptions { iterations, seed: 0 };
     for frame in &frames {
-        let Some(camera) = &frame.camera else { continue };
-        let stamp = frame.header.stamp;
-        for r in refiner.refine_batch(camera, &frame.detections, &options).into_iter().flatten() {
-            let Some(gt) = truth.get(&(stamp.sec, stamp.nanosec, r.id.clone())) else { continue };
+        let results = refiner.refine_batch(&frame.camera, &frame.detections, &options);
+        for (r, gt) in results.into_iter().zip(&frame.truth) {
+            let Ok(r) = r else { continue };
             let class = match (gt.class.as_str(), gt.handle_visible) {
                 ("mug", Some(true)) => "mug (handle seen)".to_string(),
                 ("mug", _) => "mug (handle hidden)".to_string(),

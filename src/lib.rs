@@ -8,6 +8,7 @@
 
 pub mod atomic;
 pub mod bag;
+pub mod calibrate;
 pub mod eval;
 pub mod frame;
 pub mod fuzzing;

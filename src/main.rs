@@ -40,6 +40,8 @@ enum Command {
     ConvertReal275(cli::convert_real275::Args),
     /// Draw the metrics-over-iterations plot and before/after pictures.
     Plot(cli::plot::Args),
+    /// Fit the refiner's step gains on bags with ground truth.
+    Calibrate(cli::calibrate::Args),
 }
 
 fn main() -> ExitCode {
@@ -59,6 +61,7 @@ fn main() -> ExitCode {
         Command::BenchNode(a) => cli::bench_node::run(a),
         Command::ConvertReal275(a) => cli::convert_real275::run(a),
         Command::Plot(a) => cli::plot::run(a),
+        Command::Calibrate(a) => cli::calibrate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,7 +6,10 @@ use candle_core::Device;
 use georef::geometry::{Camera, Category, PoseEstimate};
 use georef::model::{Config, CpuMode, GeoRef};
 use georef::priors::Priors;
+use georef::refine::gains::StepGains;
 use georef::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
+
+use super::replay::load_network;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -143,12 +146,12 @@ pub(crate) struct ModelAlone {
 }
 
 impl ModelAlone {
-    /// Loads `model` (with its config beside it) and the shipped priors.
+    /// Loads `model` (with its config and step gains beside it) and the shipped priors.
     pub(crate) fn load(model: &Path, iterations: usize) -> Result<ModelAlone> {
-        let cfg = Config::load_beside(model).with_context(|| format!("model config for {}", model.display()))?;
-        let net = GeoRef::load(&cfg, model, &Device::Cpu).with_context(|| format!("loading {}", model.display()))?;
+        let (net, gains) = load_network(model)?;
         let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
-        Ok(ModelAlone { refiner: GeoRefRefiner::new(net, priors, Device::Cpu), options: RefineOptions { iterations, seed: 0 } })
+        let refiner = GeoRefRefiner::new(net, priors, Device::Cpu).with_step_gains(gains);
+        Ok(ModelAlone { refiner, options: RefineOptions { iterations, seed: 0 } })
     }
 
     /// Milliseconds of one `refine_batch` of `dets`.
@@ -188,29 +191,30 @@ pub fn run(args: Args) -> Result<()> {
             Preset::Compact => Config::compact(),
         };
         for &mode in &modes {
-            let mut model = match &args.weights {
+            let (mut model, gains) = match &args.weights {
                 Some(w) => {
                     // A config shipped beside the weights wins over the preset's widths.
                     let beside = Config::path_beside(w);
                     let cfg = if beside.exists() { Config::load(&beside)? } else { cfg.clone() };
-                    GeoRef::load(&cfg, w, &device).with_context(|| format!("loading {}", w.display()))?
+                    let gains = StepGains::load_beside(w).with_context(|| format!("the step gains of {}", w.display()))?;
+                    (GeoRef::load(&cfg, w, &device).with_context(|| format!("loading {}", w.display()))?, gains)
                 }
-                None => random_model(&cfg, &device).context("initialising a model")?,
+                None => (random_model(&cfg, &device).context("initialising a model")?, StepGains::paper()),
             };
             model.set_cpu_mode(mode)?;
             // Every kernel mode of a preset sees the same detections.
             let mut rng = ChaCha8Rng::seed_from_u64(0);
-            bench_model(&args, preset, model, &priors, &mut rng)?;
+            bench_model(&args, preset, model, gains, &priors, &mut rng)?;
         }
     }
     Ok(())
 }
 
 /// Times one network (preset, weights, kernels) over the iteration counts and batches.
-fn bench_model(args: &Args, preset: Preset, model: GeoRef, priors: &Priors, rng: &mut ChaCha8Rng) -> Result<()> {
+fn bench_model(args: &Args, preset: Preset, model: GeoRef, gains: StepGains, priors: &Priors, rng: &mut ChaCha8Rng) -> Result<()> {
     let mode = model.cpu_mode();
     let device = Device::Cpu;
-    let refiner = GeoRefRefiner::new(model, priors.clone(), device);
+    let refiner = GeoRefRefiner::new(model, priors.clone(), device).with_step_gains(gains);
     for &iterations in &args.iterations {
         for &batch in &args.batch {
             let dets = detections(priors, batch, 2000, rng);

@@ -2,6 +2,7 @@
 
 pub mod check_parity;
 pub mod bench;
+pub mod calibrate;
 pub mod replay;
 pub mod eval;
 pub mod synth;

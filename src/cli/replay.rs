@@ -7,6 +7,7 @@ use georef::icp::{IcpConfig, IcpRefiner};
 use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
 use georef::refine::chain::Chain;
+use georef::refine::gains::StepGains;
 use georef::refine::select::KeepBestFit;
 use georef::refine::{GeoRefRefiner, PoseRefiner, RefineOptions};
 use georef::replay::{replay, ReplayOptions};
@@ -49,14 +50,35 @@ pub struct RefinerArgs {
     /// unless the newest is within this share of inlier points of it (`refine::select`).
     #[arg(long, value_name = "MARGIN")]
     pub keep_best_fit: Option<f32>,
+    /// Apply every step's whole update (the paper's loop), ignoring the step gains
+    /// shipped beside the weights (`<stem>.steps.json`, `georef calibrate`).
+    #[arg(long)]
+    pub paper_steps: bool,
 }
 
 /// ICP steps after GeoReF's in `--method georef+icp` (as many as the ICP baseline's).
 const HYBRID_ICP_STEPS: usize = 4;
 
 /// The default weights path, relative to the crate (the shipped model).
-fn shipped_model() -> PathBuf {
+pub fn shipped_model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("config/models/georef.safetensors")
+}
+
+/// Loads GeoReF weights (with the `<stem>.json` config beside them, else the paper's
+/// widths) and the step gains beside them (gains of 1 when there are none).
+pub fn load_network(path: &Path) -> anyhow::Result<(GeoRef, StepGains)> {
+    if !path.exists() {
+        bail!("no model at {} (pass --model FILE, or --random-weights to test the plumbing)", path.display());
+    }
+    let beside = Config::path_beside(path);
+    let cfg = if beside.exists() {
+        Config::load(&beside).with_context(|| format!("reading {}", beside.display()))?
+    } else {
+        Config::paper()
+    };
+    let model = GeoRef::load(&cfg, path, &Device::Cpu).with_context(|| format!("loading {}", path.display()))?;
+    let gains = StepGains::load_beside(path).with_context(|| format!("the step gains of {}", path.display()))?;
+    Ok((model, gains))
 }
 
 impl RefinerArgs {
@@ -99,27 +121,15 @@ impl RefinerArgs {
 
     fn georef(&self, priors: Priors) -> anyhow::Result<GeoRefRefiner> {
         let device = Device::Cpu;
-        let model = if self.random_weights {
-            GeoRef::from_varmap(&Config::paper(), &candle_nn::VarMap::new(), &device)
-                .context("initialising random weights")?
+        let (model, gains) = if self.random_weights {
+            let model = GeoRef::from_varmap(&Config::paper(), &candle_nn::VarMap::new(), &device)
+                .context("initialising random weights")?;
+            (model, StepGains::paper())
         } else {
-            let path = self.model.clone().unwrap_or_else(shipped_model);
-            if !path.exists() {
-                bail!(
-                    "no model at {} (pass --model FILE, or --random-weights to test the plumbing)",
-                    path.display()
-                );
-            }
-            let beside = Config::path_beside(&path);
-            let cfg = if beside.exists() {
-                Config::load(&beside).with_context(|| format!("reading {}", beside.display()))?
-            } else {
-                Config::paper()
-            };
-            GeoRef::load(&cfg, &path, &device)
-                .with_context(|| format!("loading {}", path.display()))?
+            load_network(&self.model.clone().unwrap_or_else(shipped_model))?
         };
-        Ok(GeoRefRefiner::new(model, priors, device))
+        let gains = if self.paper_steps { StepGains::paper() } else { gains };
+        Ok(GeoRefRefiner::new(model, priors, device).with_step_gains(gains))
     }
 }
 

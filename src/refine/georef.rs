@@ -1,6 +1,7 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
 use super::fit::fit;
+use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
 use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_translation};
 use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
@@ -57,13 +58,25 @@ pub struct GeoRefRefiner {
     model: GeoRef,
     /// Behind a lock so that a running node can swap a prior through a shared refiner.
     priors: RwLock<Priors>,
+    gains: StepGains,
     device: Device,
 }
 
 impl GeoRefRefiner {
-    /// A refiner running `model` (whose tensors live on `device`) with `priors`.
+    /// A refiner running `model` (whose tensors live on `device`) with `priors`, applying
+    /// every step's whole update (the paper's loop).
     pub fn new(model: GeoRef, priors: Priors, device: Device) -> GeoRefRefiner {
-        GeoRefRefiner { model, priors: RwLock::new(priors), device }
+        GeoRefRefiner { model, priors: RwLock::new(priors), gains: StepGains::paper(), device }
+    }
+
+    /// The same refiner applying `gains` of each step's update ([`super::gains`]).
+    pub fn with_step_gains(self, gains: StepGains) -> GeoRefRefiner {
+        GeoRefRefiner { gains, ..self }
+    }
+
+    /// The step gains in use.
+    pub fn step_gains(&self) -> &StepGains {
+        &self.gains
     }
 
     /// The network.
@@ -136,10 +149,21 @@ impl GeoRefRefiner {
         Ok((category, input, dropped))
     }
 
-    /// Runs `iterations` steps on already-sampled inputs, all detections in one network
-    /// call per step. A detection whose input is unusable, or whose estimate becomes
-    /// degenerate, fails alone; the others go on.
+    /// Runs `iterations` steps of the paper's loop (every gain 1) on already-sampled
+    /// inputs, all detections in one network call per step. A detection whose input is
+    /// unusable, or whose estimate becomes degenerate, fails alone; the others go on.
     pub fn refine_sampled(&self, inputs: &[SampledInput], iterations: usize) -> Vec<Result<SampledTrajectory, RefineError>> {
+        self.run_steps(inputs, iterations, &vec![None; inputs.len()])
+    }
+
+    /// [`Self::refine_sampled`] with the step gains of each input's category (`None`:
+    /// gains of 1).
+    fn run_steps(
+        &self,
+        inputs: &[SampledInput],
+        iterations: usize,
+        categories: &[Option<Category>],
+    ) -> Vec<Result<SampledTrajectory, RefineError>> {
         let n = self.num_points();
         let mut states: Vec<Result<SampledTrajectory, RefineError>> = inputs
             .iter()
@@ -183,7 +207,8 @@ impl GeoRefRefiner {
             for (&i, head) in active.iter().zip(outputs) {
                 let Ok(traj) = &mut states[i] else { continue };
                 let current = *traj.poses.last().unwrap_or(&inputs[i].initial);
-                match apply_step(&current, &head, inputs[i].fx, inputs[i].fy) {
+                let gain = categories.get(i).copied().flatten().map_or(Gain::ONE, |c| self.gains.at(c, step));
+                match apply_step(&current, &head, &gain, inputs[i].fx, inputs[i].fy) {
                     Ok(next) => {
                         traj.poses.push(next);
                         traj.heads.push(head);
@@ -311,16 +336,22 @@ fn sanitize_estimate(e: &PoseEstimate) -> Result<PoseEstimate, (StatusCode, Stri
     Ok(PoseEstimate { rotation, translation: e.translation, size: e.size })
 }
 
-/// One pose update from the heads' outputs; fails on a degenerate or non-finite result.
-fn apply_step(pose: &PoseEstimate, head: &HeadStep, fx: f64, fy: f64) -> Result<PoseEstimate, String> {
+/// One pose update from the heads' outputs, `gain` of it applied; fails on a degenerate
+/// or non-finite result.
+fn apply_step(pose: &PoseEstimate, head: &HeadStep, gain: &Gain, fx: f64, fy: f64) -> Result<PoseEstimate, String> {
     let all_finite = head.rot6d.iter().chain(&head.dt).chain(&head.ds).all(|v| v.is_finite());
     if !all_finite {
         return Err(format!("the network output is not finite ({head:?})"));
     }
     let delta = rot6d_to_matrix(&head.rot6d.map(f64::from))?;
-    let rotation = delta * pose.rotation;
-    let translation = update_translation(&pose.translation, &head.dt.map(f64::from), fx, fy)?;
-    let size = pose.size + Vector3::from(head.ds.map(f64::from));
+    let proposed = update_translation(&pose.translation, &head.dt.map(f64::from), fx, fy)?;
+    let grown = pose.size + Vector3::from(head.ds.map(f64::from));
+    // Gains in 0..=2 keep depth positive: a partial step lies between two positive depths,
+    // and an extrapolated one is checked below.
+    let (rotation, translation, size) = gain.apply(&pose.rotation, &pose.translation, &pose.size, &delta, &proposed, &grown);
+    if translation.z <= 0.0 || !translation.iter().all(|c| c.is_finite()) {
+        return Err(format!("the damped translation update puts the object at {translation:?}"));
+    }
     if !size_is_valid(&size) {
         return Err(format!("the size update gives ({:.4}, {:.4}, {:.4}) m, not positive", size.x, size.y, size.z));
     }
@@ -362,7 +393,8 @@ impl PoseRefiner for GeoRefRefiner {
                 Ok((category, dropped))
             })
             .collect();
-        let mut refined = self.refine_sampled(&inputs, options.iterations).into_iter().zip(&inputs);
+        let categories: Vec<Option<Category>> = prepared.iter().filter_map(|p| p.as_ref().ok()).map(|(c, _)| Some(*c)).collect();
+        let mut refined = self.run_steps(&inputs, options.iterations, &categories).into_iter().zip(&inputs);
         let priors = self.read_priors();
         prepared
             .into_iter()

@@ -8,6 +8,7 @@
 
 pub mod chain;
 pub mod fit;
+pub mod gains;
 mod georef;
 pub mod parity;
 pub mod sampling;

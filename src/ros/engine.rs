@@ -7,6 +7,7 @@
 use crate::geometry::Category;
 use crate::model::{Config, GeoRef};
 use crate::priors::Priors;
+use crate::refine::gains::StepGains;
 use crate::refine::GeoRefRefiner;
 use crate::ros::param_server::ParamEffects;
 use crate::ros::params::Settings;
@@ -18,10 +19,14 @@ use std::sync::{Arc, RwLock};
 /// The shared, replaceable refiner.
 pub type SharedRefiner = Arc<RwLock<GeoRefRefiner>>;
 
-/// Loads a network and its config (`<stem>.json` beside the weights).
-pub fn load_model(path: &Path) -> Result<GeoRef, String> {
+/// Loads a network, its config (`<stem>.json` beside the weights) and its step gains
+/// (`<stem>.steps.json`; gains of 1 without one).
+pub fn load_model(path: &Path) -> Result<(GeoRef, StepGains), String> {
     let cfg = Config::load_beside(path).map_err(|e| format!("model config for {}: {e}", path.display()))?;
-    GeoRef::load(&cfg, path, &Device::Cpu).map_err(|e| format!("cannot load model {}: {e:#}", path.display()))
+    let gains = StepGains::load_beside(path).map_err(|e| format!("step gains for {}: {e}", path.display()))?;
+    let model =
+        GeoRef::load(&cfg, path, &Device::Cpu).map_err(|e| format!("cannot load model {}: {e:#}", path.display()))?;
+    Ok((model, gains))
 }
 
 /// Loads every prior of `settings`; any bad file is an error naming it.
@@ -35,8 +40,8 @@ pub fn load_priors(settings: &Settings) -> Result<Priors, String> {
 
 /// Builds the refiner of `settings` (CPU).
 pub fn build(settings: &Settings) -> Result<GeoRefRefiner, String> {
-    let model = load_model(&settings.model_path)?;
-    Ok(GeoRefRefiner::new(model, load_priors(settings)?, Device::Cpu))
+    let (model, gains) = load_model(&settings.model_path)?;
+    Ok(GeoRefRefiner::new(model, load_priors(settings)?, Device::Cpu).with_step_gains(gains))
 }
 
 /// Applies model and prior parameters to the shared refiner.
@@ -70,7 +75,7 @@ impl ParamEffects for EngineEffects {
             return Ok(());
         }
         if name == "model_path" {
-            let model = load_model(Path::new(path))?;
+            let (model, gains) = load_model(Path::new(path))?;
             let mut r = self.refiner.write().unwrap_or_else(|e| e.into_inner());
             let current = r.num_points();
             if model.config().num_points() != current {
@@ -81,7 +86,7 @@ impl ParamEffects for EngineEffects {
                 ));
             }
             let priors = r.priors();
-            *r = GeoRefRefiner::new(model, priors, Device::Cpu);
+            *r = GeoRefRefiner::new(model, priors, Device::Cpu).with_step_gains(gains);
         }
         Ok(())
     }

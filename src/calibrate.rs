@@ -1,0 +1,297 @@
+//! Fitting the refiner's step gains ([`crate::refine::gains`]) on bags with ground truth.
+//!
+//! Step by step, for each category: run the refiner with the gains already fitted for the
+//! earlier steps, take every detection's estimate before the step and the network's full
+//! update, and choose the gain in `0..=1` that minimises the mean error after the step,
+//! separately for translation (cm), rotation (degrees; about the y axis only for the
+//! symmetric categories and for mugs whose handle is hidden) and size (relative, summed
+//! over the axes). Each error is truncated (at [`FitConfig`]'s caps) before the mean:
+//! a detection whose initial pose is an outlier stays wrong whatever a step does, and its
+//! size must not set the gain.
+//!
+//! Fit on bags of *training* instances (never the instances a benchmark scores), rendered
+//! or recorded with settings of their own; detections and ground truth pair by stamp and
+//! id, as `georef synth` writes them.
+
+use crate::bag::{BagError, BagReader};
+use crate::eval::rotation_error_deg;
+use crate::frame::{parse_ground_truth, GroundTruthObject, Pairer, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
+use crate::geometry::{Camera, Category, PoseEstimate};
+use crate::msgs::georef_msgs::ObjectCloudArray;
+use crate::msgs::sensor_msgs::CameraInfo;
+use crate::msgs::vision_msgs::Detection3DArray;
+use crate::refine::gains::{Gain, StepGains};
+use crate::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+/// One frame's detections, each with its ground truth.
+#[derive(Debug, Clone)]
+pub struct TruthFrame {
+    /// The frame's intrinsics.
+    pub camera: Camera,
+    /// Detections that have a ground-truth object of the same id.
+    pub detections: Vec<Detection>,
+    /// `truth[i]` belongs to `detections[i]`.
+    pub truth: Vec<GroundTruthObject>,
+}
+
+/// What reading a bag for calibration found besides the frames.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TruthCount {
+    /// Detections paired with a ground-truth object.
+    pub paired: usize,
+    /// Detections without one (or in a frame without camera_info).
+    pub unpaired: usize,
+}
+
+/// Reads the frames of a bag whose detections have ground truth of the same stamp and id.
+pub fn frames_with_truth(path: &Path) -> Result<(Vec<TruthFrame>, TruthCount), BagError> {
+    let mut pairer = Pairer::new(64);
+    let mut frames = Vec::new();
+    let mut truth: HashMap<(i32, u32, String), GroundTruthObject> = HashMap::new();
+    for msg in BagReader::open(path)? {
+        let msg = msg?;
+        match msg.topic() {
+            TOPIC_CAMERA_INFO => frames.extend(pairer.push_camera_info(&msg.decode::<CameraInfo>()?)),
+            TOPIC_OBJECT_CLOUDS => frames.extend(pairer.push_clouds(msg.decode::<ObjectCloudArray>()?)),
+            TOPIC_DETECTIONS => frames.extend(pairer.push_detections(msg.decode::<Detection3DArray>()?)),
+            TOPIC_GROUND_TRUTH => {
+                let g: Detection3DArray = msg.decode()?;
+                for o in parse_ground_truth(&g).0 {
+                    truth.insert((g.header.stamp.sec, g.header.stamp.nanosec, o.id.clone()), o);
+                }
+            }
+            _ => {}
+        }
+    }
+    frames.extend(pairer.finish());
+    let mut count = TruthCount::default();
+    let mut out = Vec::new();
+    for frame in frames {
+        let stamp = frame.header.stamp;
+        let Some(camera) = frame.camera else {
+            count.unpaired += frame.detections.len();
+            continue;
+        };
+        let mut tf = TruthFrame { camera, detections: Vec::new(), truth: Vec::new() };
+        for det in frame.detections {
+            match truth.get(&(stamp.sec, stamp.nanosec, det.id.clone())) {
+                Some(gt) => {
+                    tf.detections.push(det);
+                    tf.truth.push(gt.clone());
+                }
+                None => count.unpaired += 1,
+            }
+        }
+        count.paired += tf.detections.len();
+        if !tf.detections.is_empty() {
+            out.push(tf);
+        }
+    }
+    Ok((out, count))
+}
+
+/// The fit's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitConfig {
+    /// Steps to fit (later steps reuse the last step's gains).
+    pub steps: usize,
+    /// Translation errors are truncated here (cm).
+    pub translation_cap_cm: f64,
+    /// Rotation errors are truncated here (degrees).
+    pub rotation_cap_deg: f64,
+    /// Relative size errors (summed over the axes) are truncated here.
+    pub size_cap: f64,
+    /// Candidate gains: `0, 1/grid, …, 1`. Never above 1: extrapolating the network's
+    /// update (tried up to 2) over-corrected sizes on the benchmark (docs/training.md,
+    /// "Session 16").
+    pub grid: usize,
+    /// A category needs at least this many detections to get gains of its own.
+    pub min_detections: usize,
+}
+
+impl Default for FitConfig {
+    fn default() -> Self {
+        FitConfig { steps: 4, translation_cap_cm: 5.0, rotation_cap_deg: 20.0, size_cap: 0.5, grid: 50, min_detections: 30 }
+    }
+}
+
+/// The fit of one category at one step: the gains and the mean truncated errors after
+/// the step with no update (gain 0), the fitted gain, and the whole update (gain 1).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepFit {
+    /// The category.
+    pub category: Category,
+    /// The step (1-based).
+    pub step: usize,
+    /// Detections the fit used.
+    pub n: usize,
+    /// The fitted gains.
+    pub gain: Gain,
+    /// Mean truncated (translation cm, rotation °, size) errors with gain 0.
+    pub unchanged: [f64; 3],
+    /// The same with the fitted gain.
+    pub fitted: [f64; 3],
+    /// The same with gain 1.
+    pub full: [f64; 3],
+}
+
+/// Why calibration could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrateError {
+    /// No detection could be refined, so nothing can be fitted.
+    #[error("no detection with ground truth was refined (check that detections and ground truth share stamps and ids)")]
+    NoData,
+}
+
+/// One detection's estimate before a step, its full update, and its ground truth.
+struct Sample {
+    before: PoseEstimate,
+    after: PoseEstimate,
+    truth: PoseEstimate,
+    y_symmetric: bool,
+}
+
+/// Fits step gains for `refiner`'s network on `frames`, keeping whatever gains it has for
+/// categories with fewer than `cfg.min_detections` detections (gains of 1 unless set).
+/// Returns the refiner with the fitted gains, the gains, and one [`StepFit`] per category
+/// and step.
+pub fn fit_gains(
+    mut refiner: GeoRefRefiner,
+    frames: &[TruthFrame],
+    cfg: &FitConfig,
+) -> Result<(GeoRefRefiner, StepGains, Vec<StepFit>), CalibrateError> {
+    let mut gains = refiner.step_gains().clone();
+    let mut fits = Vec::new();
+    for step in 1..=cfg.steps {
+        // The fitted gains up to step − 1, and the whole update at this step.
+        let mut probe = gains.clone();
+        for list in probe.gains.values_mut() {
+            list.truncate(step - 1);
+            list.push(Gain::ONE);
+        }
+        refiner = refiner.with_step_gains(probe);
+        let mut by_category: BTreeMap<Category, Vec<Sample>> = BTreeMap::new();
+        for frame in frames {
+            let options = RefineOptions { iterations: step, seed: 0 };
+            for (result, gt) in refiner.refine_batch(&frame.camera, &frame.detections, &options).into_iter().zip(&frame.truth) {
+                let Ok(r) = result else { continue };
+                let (Some(before), Some(after)) = (r.trajectory.get(step - 1), r.trajectory.get(step)) else { continue };
+                let y_symmetric = r.category.is_y_symmetric() || (r.category == Category::Mug && gt.handle_visible == Some(false));
+                by_category.entry(r.category).or_default().push(Sample { before: *before, after: *after, truth: gt.estimate, y_symmetric });
+            }
+        }
+        if by_category.is_empty() {
+            return Err(CalibrateError::NoData);
+        }
+        for (category, samples) in by_category {
+            if samples.len() < cfg.min_detections {
+                continue;
+            }
+            let fit = fit_step(category, step, &samples, cfg);
+            let list = gains.gains.entry(category).or_default();
+            list.resize(step - 1, Gain::ONE);
+            list.push(fit.gain);
+            fits.push(fit);
+        }
+    }
+    // A category fitted at every step keeps exactly `cfg.steps` entries; pad the others.
+    for list in gains.gains.values_mut() {
+        let last = list.last().copied().unwrap_or(Gain::ONE);
+        list.resize(cfg.steps, last);
+    }
+    refiner = refiner.with_step_gains(gains.clone());
+    Ok((refiner, gains, fits))
+}
+
+/// The three gains of one category at one step, each by a grid search.
+fn fit_step(category: Category, step: usize, samples: &[Sample], cfg: &FitConfig) -> StepFit {
+    let grid: Vec<f64> = (0..=cfg.grid).map(|i| i as f64 / cfg.grid as f64).collect();
+    let mean_error = |gain: Gain| -> [f64; 3] {
+        let mut sum = [0.0; 3];
+        for s in samples {
+            let delta = s.after.rotation * s.before.rotation.transpose();
+            let (r, t, sz) = gain.apply(&s.before.rotation, &s.before.translation, &s.before.size, &delta, &s.after.translation, &s.after.size);
+            sum[0] += ((t - s.truth.translation).norm() * 100.0).min(cfg.translation_cap_cm);
+            sum[1] += rotation_error_deg(&r, &s.truth.rotation, s.y_symmetric).min(cfg.rotation_cap_deg);
+            sum[2] += (sz - s.truth.size).component_div(&s.truth.size).abs().sum().min(cfg.size_cap);
+        }
+        sum.map(|v| v / samples.len() as f64)
+    };
+    // Each error depends only on its own gain, so the three searches are independent;
+    // ties go to the larger gain (the network's own update).
+    let best = |axis: usize, with: fn(f64) -> Gain| -> f64 {
+        let mut best = (f64::INFINITY, 1.0);
+        for &g in grid.iter().rev() {
+            let e = mean_error(with(g))[axis];
+            if e < best.0 - 1e-12 {
+                best = (e, g);
+            }
+        }
+        best.1
+    };
+    let gain = Gain {
+        translation: best(0, |g| Gain { translation: g, ..Gain::ONE }),
+        rotation: best(1, |g| Gain { rotation: g, ..Gain::ONE }),
+        size: best(2, |g| Gain { size: g, ..Gain::ONE }),
+    };
+    StepFit {
+        category,
+        step,
+        n: samples.len(),
+        gain,
+        unchanged: mean_error(Gain { translation: 0.0, rotation: 0.0, size: 0.0 }),
+        fitted: mean_error(gain),
+        full: mean_error(Gain::ONE),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Vector3};
+
+    fn pose(deg: f64, x: f64, size: f64) -> PoseEstimate {
+        PoseEstimate {
+            rotation: Rotation3::from_axis_angle(&Vector3::x_axis(), deg.to_radians()).into_inner(),
+            translation: Vector3::new(x, 0.0, 1.0),
+            size: Vector3::repeat(size),
+        }
+    }
+
+    #[test]
+    fn the_fit_finds_the_share_of_an_update_that_lands_on_the_truth() {
+        // Every update overshoots: translation by 2x, rotation by 4x, size exactly right.
+        let samples: Vec<Sample> = (0..40)
+            .map(|i| {
+                let e = 0.01 + 0.0005 * i as f64;
+                Sample {
+                    before: pose(2.0 + 0.1 * i as f64, e, 0.12),
+                    after: pose(-3.0 * (2.0 + 0.1 * i as f64), -e, 0.1),
+                    truth: pose(0.0, 0.0, 0.1),
+                    y_symmetric: false,
+                }
+            })
+            .collect();
+        let fit = fit_step(Category::Camera, 1, &samples, &FitConfig::default());
+        assert!((fit.gain.translation - 0.5).abs() < 1e-9, "{fit:?}");
+        assert!((fit.gain.rotation - 0.24).abs() < 0.021, "{fit:?}");
+        assert_eq!(fit.gain.size, 1.0, "{fit:?}");
+        assert!(fit.fitted[0] < 1e-9 && fit.full[0] > 1.0 && fit.unchanged[0] > 1.0, "{fit:?}");
+    }
+
+    #[test]
+    fn an_update_that_only_hurts_gets_gain_zero() {
+        let samples: Vec<Sample> = (0..40)
+            .map(|i| Sample {
+                before: pose(0.0, 0.0, 0.1),
+                after: pose(5.0, 0.01 + 0.001 * i as f64, 0.13),
+                truth: pose(0.0, 0.0, 0.1),
+                y_symmetric: false,
+            })
+            .collect();
+        let fit = fit_step(Category::Laptop, 2, &samples, &FitConfig::default());
+        assert_eq!((fit.gain.translation, fit.gain.rotation, fit.gain.size), (0.0, 0.0, 0.0), "{fit:?}");
+    }
+}

@@ -1,0 +1,84 @@
+//! `georef calibrate --bag VAL.mcap --model M.safetensors`: fit the refiner's step gains
+//! (`refine::gains`) on bags with ground truth and write them beside the weights.
+
+use anyhow::{ensure, Context};
+use georef::atomic::refuse_overwriting;
+use georef::calibrate::{fit_gains, frames_with_truth, FitConfig};
+use georef::refine::gains::StepGains;
+use georef::refine::GeoRefRefiner;
+use std::path::PathBuf;
+
+use super::replay::{load_network, shipped_model};
+use candle_core::Device;
+use georef::priors::Priors;
+
+/// Arguments of `georef calibrate`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// A bag of *training* instances with ground truth (repeatable; MCAP or rosbag2
+    /// directory). Never fit on the instances a benchmark scores.
+    #[arg(long = "bag", required = true)]
+    pub bags: Vec<PathBuf>,
+    /// The weights whose gains are fitted. Default: config/models/georef.safetensors.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Steps to fit (runs with more steps reuse the last one's gains).
+    #[arg(long, default_value_t = 4)]
+    pub steps: usize,
+    /// Where to write the gains. Default: `<stem>.steps.json` beside the weights, which
+    /// every subcommand and the node then load with them.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// Runs `georef calibrate`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    ensure!((1..=georef::refine::gains::MAX_STEPS).contains(&args.steps), "--steps must be within 1..={}", georef::refine::gains::MAX_STEPS);
+    let model = args.model.clone().unwrap_or_else(shipped_model);
+    let out = args.out.clone().unwrap_or_else(|| StepGains::path_beside(&model));
+    let inputs: Vec<&std::path::Path> = args.bags.iter().map(PathBuf::as_path).chain([model.as_path()]).collect();
+    refuse_overwriting(&inputs, &out)?;
+    let mut frames = Vec::new();
+    for bag in &args.bags {
+        let (f, count) = frames_with_truth(bag).with_context(|| format!("reading {}", bag.display()))?;
+        println!("{}: {} detections with ground truth, {} without", bag.display(), count.paired, count.unpaired);
+        frames.extend(f);
+    }
+    // Fit from the paper's loop: a gains file already beside the weights is not a start.
+    let (network, _) = load_network(&model)?;
+    let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
+    let refiner = GeoRefRefiner::new(network, priors, Device::Cpu);
+    let cfg = FitConfig { steps: args.steps, ..FitConfig::default() };
+    let (_, mut gains, fits) = fit_gains(refiner, &frames, &cfg)?;
+    println!(
+        "mean errors after each step, truncated at {} cm / {}° / {} (size, relative): no update → fitted gain → whole update",
+        cfg.translation_cap_cm, cfg.rotation_cap_deg, cfg.size_cap
+    );
+    println!("{:<7} {:>4} {:>4}  {:>5} {:>5} {:>5}  {:>20} {:>20} {:>20}", "class", "step", "n", "g_t", "g_r", "g_s", "translation cm", "rotation °", "size");
+    for f in &fits {
+        let col = |i: usize| format!("{:.2}→{:.2}→{:.2}", f.unchanged[i], f.fitted[i], f.full[i]);
+        println!(
+            "{:<7} {:>4} {:>4}  {:>5.2} {:>5.2} {:>5.2}  {:>20} {:>20} {:>20}",
+            f.category.name(),
+            f.step,
+            f.n,
+            f.gain.translation,
+            f.gain.rotation,
+            f.gain.size,
+            col(0),
+            col(1),
+            col(2)
+        );
+    }
+    let names: Vec<String> = args.bags.iter().map(|b| b.file_name().map_or_else(|| b.display().to_string(), |n| n.to_string_lossy().into_owned())).collect();
+    gains.fitted_on = format!(
+        "georef calibrate --steps {} on {} ({} detections), weights {}",
+        args.steps,
+        names.join(", "),
+        fits.iter().filter(|f| f.step == 1).map(|f| f.n).sum::<usize>(),
+        model.file_name().map_or_else(|| model.display().to_string(), |n| n.to_string_lossy().into_owned())
+    );
+    gains.save(&out).with_context(|| format!("writing {}", out.display()))?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
