@@ -74,6 +74,11 @@ impl GeoRefRefiner {
         GeoRefRefiner { gains, ..self }
     }
 
+    /// Replaces the step gains; takes effect from the next `refine_batch` call.
+    pub fn set_step_gains(&mut self, gains: StepGains) {
+        self.gains = gains;
+    }
+
     /// The step gains in use.
     pub fn step_gains(&self) -> &StepGains {
         &self.gains

@@ -38,10 +38,19 @@ pub fn load_priors(settings: &Settings) -> Result<Priors, String> {
     Ok(priors)
 }
 
+/// The step gains `settings` ask for: those beside the weights, or gains of 1.
+fn chosen_gains(settings: &Settings, beside: StepGains) -> StepGains {
+    if settings.step_gains {
+        beside
+    } else {
+        StepGains::paper()
+    }
+}
+
 /// Builds the refiner of `settings` (CPU).
 pub fn build(settings: &Settings) -> Result<GeoRefRefiner, String> {
     let (model, gains) = load_model(&settings.model_path)?;
-    Ok(GeoRefRefiner::new(model, load_priors(settings)?, Device::Cpu).with_step_gains(gains))
+    Ok(GeoRefRefiner::new(model, load_priors(settings)?, Device::Cpu).with_step_gains(chosen_gains(settings, gains)))
 }
 
 /// Applies model and prior parameters to the shared refiner.
@@ -51,7 +60,14 @@ pub struct EngineEffects {
 }
 
 impl ParamEffects for EngineEffects {
-    fn apply(&self, name: &str, value: &ParameterValue, _next: &Settings) -> Result<(), String> {
+    fn apply(&self, name: &str, value: &ParameterValue, next: &Settings) -> Result<(), String> {
+        if name == "step_gains" {
+            let beside = StepGains::load_beside(&next.model_path)
+                .map_err(|e| format!("step gains for {}: {e}", next.model_path.display()))?;
+            let mut r = self.refiner.write().unwrap_or_else(|e| e.into_inner());
+            r.set_step_gains(chosen_gains(next, beside));
+            return Ok(());
+        }
         let ParameterValue::String(path) = value else {
             return Ok(()); // numeric parameters are read from the settings per frame
         };
@@ -86,8 +102,35 @@ impl ParamEffects for EngineEffects {
                 ));
             }
             let priors = r.priors();
-            *r = GeoRefRefiner::new(model, priors, Device::Cpu).with_step_gains(gains);
+            *r = GeoRefRefiner::new(model, priors, Device::Cpu).with_step_gains(chosen_gains(next, gains));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ros::params::ParamTable;
+
+    #[test]
+    fn the_step_gains_parameter_switches_between_the_shipped_gains_and_the_papers_loop() {
+        let mut table = ParamTable::new();
+        let shipped = StepGains::load_beside(&table.settings().model_path).unwrap();
+        assert!(!shipped.is_paper(), "the shipped model comes with fitted step gains");
+        let effects = EngineEffects { refiner: Arc::new(RwLock::new(build(&table.settings()).unwrap())) };
+        let gains = || effects.refiner.read().unwrap().step_gains().clone();
+        assert_eq!(gains(), shipped);
+
+        for (on, want) in [(false, StepGains::paper()), (true, shipped.clone())] {
+            table.set("step_gains", ParameterValue::Boolean(on)).unwrap();
+            effects.apply("step_gains", &ParameterValue::Boolean(on), &table.settings()).unwrap();
+            assert_eq!(gains(), want, "step_gains = {on}");
+        }
+        // A model reloaded while the gains are off stays on the paper's loop.
+        table.set("step_gains", ParameterValue::Boolean(false)).unwrap();
+        let path = ParameterValue::String(crate::ros::params::DEFAULT_MODEL.into());
+        effects.apply("model_path", &path, &table.settings()).unwrap();
+        assert!(gains().is_paper());
     }
 }

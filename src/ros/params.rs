@@ -40,6 +40,9 @@ pub struct Settings {
     pub iterations: usize,
     /// The network's weights (safetensors); its config JSON lies beside it.
     pub model_path: PathBuf,
+    /// Whether the step gains beside the weights (`<stem>.steps.json`) apply; without
+    /// them every step's whole update is applied (the paper's loop).
+    pub step_gains: bool,
     /// One prior PLY per category.
     pub priors: BTreeMap<Category, PathBuf>,
     /// Observed and prior points per detection fed to the network.
@@ -110,6 +113,8 @@ impl ParamTable {
                 Kind::Integer { min: 1, max: 10 }, false, Integer(4)),
             spec("model_path", "Network weights (safetensors, config JSON beside it); setting it reloads the network.",
                 Kind::Path, false, String(DEFAULT_MODEL.into())),
+            spec("step_gains", "Apply the step gains shipped beside the weights (<stem>.steps.json, georef calibrate); false: every step's whole update (the paper's loop).",
+                Kind::Bool, false, Boolean(true)),
             spec("num_points", "Observed and prior points per detection; fixed by the network's config, checked at start-up.",
                 Kind::Integer { min: 16, max: 4096 }, true, Integer(128)),
             spec("max_batch", "Most detections refined in one network call; larger frames are split.",
@@ -238,6 +243,7 @@ impl ParamTable {
         Settings {
             iterations: int("iterations") as usize,
             model_path: PathBuf::from(string("model_path")),
+            step_gains: !matches!(self.value("step_gains"), ParameterValue::Boolean(false)),
             priors: Category::ALL
                 .iter()
                 .map(|c| (*c, PathBuf::from(string(&format!("priors.{}", c.name())))))
