@@ -62,7 +62,7 @@ fn main() -> anyhow::Result<()> {
 
     // class (mugs split by handle visibility) → step → samples
     let mut by_class: BTreeMap<String, Vec<Vec<Errors>>> = BTreeMap::new();
-    let options = RefineOptions { iterations, seed: 0 };
+    let options = RefineOptions { iterations, seed: 0, first_step: 1 };
     for frame in &frames {
         let results = refiner.refine_batch(&frame.camera, &frame.detections, &options);
         for (r, gt) in results.into_iter().zip(&frame.truth) {

@@ -154,7 +154,7 @@ fn main() -> anyhow::Result<()> {
     let refiner = GeoRefRefiner::new(net, priors, device);
     let refined = |s: &Sample, init: &PoseEstimate| -> anyhow::Result<Vector3<f64>> {
         let detection = Detection { id: String::new(), class: s.category.name().into(), initial: *init, points: s.points.clone() };
-        let mut out = refiner.refine_batch(&camera, &[detection], &RefineOptions { iterations: 1, seed: 1 });
+        let mut out = refiner.refine_batch(&camera, &[detection], &RefineOptions { iterations: 1, seed: 1, first_step: 1 });
         let r = out.pop().context("no result")?.map_err(|e| anyhow::anyhow!("{:?}: {}", e.code, e.reason))?;
         Ok(r.trajectory.last().context("an empty trajectory")?.translation)
     };

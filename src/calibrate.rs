@@ -174,7 +174,7 @@ pub fn fit_gains(
         refiner = refiner.with_step_gains(probe);
         let mut by_category: BTreeMap<Category, Vec<Sample>> = BTreeMap::new();
         for frame in frames {
-            let options = RefineOptions { iterations: step, seed: 0 };
+            let options = RefineOptions { iterations: step, seed: 0, first_step: 1 };
             for (result, gt) in refiner.refine_batch(&frame.camera, &frame.detections, &options).into_iter().zip(&frame.truth) {
                 let Ok(r) = result else { continue };
                 let (Some(before), Some(after)) = (r.trajectory.get(step - 1), r.trajectory.get(step)) else { continue };

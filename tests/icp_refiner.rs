@@ -168,7 +168,7 @@ fn results_are_reproducible_and_report_one_pose_per_iteration_group() {
     let gen = SceneGenerator::new(library(), SceneConfig { seed: 4, ..SceneConfig::default() }).unwrap();
     let f = gen.frame(1);
     let dets = detections(&f);
-    let opts = RefineOptions { iterations: 3, seed: 9 };
+    let opts = RefineOptions { iterations: 3, seed: 9, first_step: 1 };
     let a = icp.refine_batch(&f.camera, &dets, &opts);
     let b = icp.refine_batch(&f.camera, &dets, &opts);
     assert_eq!(icp.name(), "icp");
@@ -184,7 +184,7 @@ fn results_are_reproducible_and_report_one_pose_per_iteration_group() {
         assert_eq!((ra.points_in, ra.points_dropped), (d.points.len(), 0));
     }
     // Zero iterations: the (checked) initial estimate only.
-    let z = icp.refine_batch(&f.camera, &dets[..1], &RefineOptions { iterations: 0, seed: 0 });
+    let z = icp.refine_batch(&f.camera, &dets[..1], &RefineOptions { iterations: 0, seed: 0, first_step: 1 });
     let only: Vec<PoseEstimate> = z[0].as_ref().unwrap().trajectory.clone();
     assert_eq!(only.len(), 1);
     assert_eq!(only[0].translation, dets[0].initial.translation);

@@ -144,7 +144,7 @@ fn unloaded_prior_is_an_unknown_class() {
     assert!(refiner.set_prior(Category::Mug, &bad).is_err());
     assert_eq!(refiner.priors().get(Category::Mug).map(<[_]>::len), Some(1024));
     let det = detection("m", "mug", pose(), cloud(&priors, &pose()));
-    let out = refiner.refine_batch(&Camera::REAL275, &[det], &RefineOptions { iterations: 1, seed: 0 });
+    let out = refiner.refine_batch(&Camera::REAL275, &[det], &RefineOptions { iterations: 1, seed: 0, first_step: 1 });
     assert!(out[0].is_ok(), "{:?}", out[0].as_ref().err());
 }
 
@@ -157,7 +157,7 @@ fn results_are_reproducible_by_seed() {
     let dets = vec![detection("a", "mug", p, cloud(&priors, &p)), detection("b", "mug", p, cloud(&priors, &p))];
     let run = |seed| {
         refiner
-            .refine_batch(&Camera::REAL275, &dets, &RefineOptions { iterations: 2, seed })
+            .refine_batch(&Camera::REAL275, &dets, &RefineOptions { iterations: 2, seed, first_step: 1 })
             .into_iter()
             .map(|r| r.unwrap().trajectory)
             .collect::<Vec<_>>()
@@ -176,7 +176,7 @@ fn zero_iterations_return_the_sanitized_initial_estimate() {
     let out = refiner.refine_batch(
         &Camera::REAL275,
         &[detection("m", "mug", pose(), cloud(&priors, &pose()))],
-        &RefineOptions { iterations: 0, seed: 0 },
+        &RefineOptions { iterations: 0, seed: 0, first_step: 1 },
     );
     let t = &out[0].as_ref().unwrap().trajectory;
     assert_eq!(t.len(), 1);

@@ -166,6 +166,7 @@ fn options() -> ReplayOptions {
         refine: RefineOptions {
             iterations: 2,
             seed: 3,
+            first_step: 1,
         },
         max_pending: 8,
         tracking: None,

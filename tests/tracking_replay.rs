@@ -104,7 +104,7 @@ fn tracks_between_detections_lose_a_cut_cloud_and_reseed_it() {
     synth_sequence(&synth);
     let cut = cut_one_cloud(&synth, &input);
     let options = ReplayOptions {
-        refine: RefineOptions { iterations: 2, seed: 0 },
+        refine: RefineOptions { iterations: 2, seed: 0, first_step: 1 },
         max_pending: 8,
         tracking: Some(TrackerConfig { max_age: Duration::from_millis(500), min_fit: 0.0, iterations: 1 }),
     };

@@ -151,7 +151,7 @@ impl ModelAlone {
         let (net, gains) = load_network(model)?;
         let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
         let refiner = GeoRefRefiner::new(net, priors, Device::Cpu).with_step_gains(gains);
-        Ok(ModelAlone { refiner, options: RefineOptions { iterations, seed: 0 } })
+        Ok(ModelAlone { refiner, options: RefineOptions { iterations, seed: 0, first_step: 1 } })
     }
 
     /// Milliseconds of one `refine_batch` of `dets`.
@@ -218,7 +218,7 @@ fn bench_model(args: &Args, preset: Preset, model: GeoRef, gains: StepGains, pri
     for &iterations in &args.iterations {
         for &batch in &args.batch {
             let dets = detections(priors, batch, 2000, rng);
-            let options = RefineOptions { iterations, seed: 0 };
+            let options = RefineOptions { iterations, seed: 0, first_step: 1 };
             let failed = refiner
                 .refine_batch(&Camera::REAL275, &dets, &options)
                 .iter()

@@ -125,7 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 // Only the metrics are wanted; the output bag is scratch.
                 let scratch = tempfile::tempdir().context("creating a scratch directory")?;
                 let tmp = scratch.path().join("replayed.mcap");
-                let options = ReplayOptions { refine: RefineOptions { iterations, seed: 0 }, ..ReplayOptions::default() };
+                let options = ReplayOptions { refine: RefineOptions { iterations, seed: 0, first_step: 1 }, ..ReplayOptions::default() };
                 let summary = replay(&bag, &tmp, refiner.as_ref(), &options, &mut |_, _| {});
                 let summary = summary.with_context(|| format!("replaying {} with {}", bag.display(), refiner.name()))?;
                 summary.metrics.with_context(|| format!("{} has no ground truth", bag.display()))
@@ -162,7 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let library = ModelLibrary::load(&models).with_context(|| format!("loading {}", models.display()))?;
             let generator = SceneGenerator::new(&library, SceneConfig { split, seed, ..SceneConfig::default() })?;
             let refiner = refiner.build()?;
-            let options = RefineOptions { iterations, seed: 0 };
+            let options = RefineOptions { iterations, seed: 0, first_step: 1 };
             let mut panels = Vec::new();
             for &i in &frames {
                 let frame = generator.frame(i);

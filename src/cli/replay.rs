@@ -187,6 +187,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         refine: RefineOptions {
             iterations: args.iterations as usize,
             seed: args.seed,
+            first_step: 1,
         },
         max_pending: args.max_pending,
         tracking: args.tracking.then_some(TrackerConfig {

@@ -105,7 +105,7 @@ mod tests {
     fn the_second_continues_from_the_first_and_failures_stay_failures() {
         let chain = Chain::new(Shift { dx: 1.0, fail: "a" }, Shift { dx: -0.25, fail: "b" }, 2);
         assert_eq!(chain.name(), "right+left");
-        let out = chain.refine_batch(&Camera::REAL275, &[det("ok"), det("a1"), det("b1")], &RefineOptions { iterations: 3, seed: 0 });
+        let out = chain.refine_batch(&Camera::REAL275, &[det("ok"), det("a1"), det("b1")], &RefineOptions { iterations: 3, seed: 0, first_step: 1 });
         let ok = out[0].as_ref().unwrap();
         let xs: Vec<f64> = ok.trajectory.iter().map(|p| p.translation.x).collect();
         assert_eq!(xs, [0.0, 1.0, 2.0, 3.0, 2.75, 2.5]);

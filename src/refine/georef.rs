@@ -158,15 +158,16 @@ impl GeoRefRefiner {
     /// inputs, all detections in one network call per step. A detection whose input is
     /// unusable, or whose estimate becomes degenerate, fails alone; the others go on.
     pub fn refine_sampled(&self, inputs: &[SampledInput], iterations: usize) -> Vec<Result<SampledTrajectory, RefineError>> {
-        self.run_steps(inputs, iterations, &vec![None; inputs.len()])
+        self.run_steps(inputs, iterations, 1, &vec![None; inputs.len()])
     }
 
     /// [`Self::refine_sampled`] with the step gains of each input's category (`None`:
-    /// gains of 1).
+    /// gains of 1), its steps numbered from `first_step`.
     fn run_steps(
         &self,
         inputs: &[SampledInput],
         iterations: usize,
+        first_step: usize,
         categories: &[Option<Category>],
     ) -> Vec<Result<SampledTrajectory, RefineError>> {
         let n = self.num_points();
@@ -212,7 +213,8 @@ impl GeoRefRefiner {
             for (&i, head) in active.iter().zip(outputs) {
                 let Ok(traj) = &mut states[i] else { continue };
                 let current = *traj.poses.last().unwrap_or(&inputs[i].initial);
-                let gain = categories.get(i).copied().flatten().map_or(Gain::ONE, |c| self.gains.at(c, step));
+                let number = first_step.saturating_add(step - 1);
+                let gain = categories.get(i).copied().flatten().map_or(Gain::ONE, |c| self.gains.at(c, number));
                 match apply_step(&current, &head, &gain, inputs[i].fx, inputs[i].fy) {
                     Ok(next) => {
                         traj.poses.push(next);
@@ -399,7 +401,7 @@ impl PoseRefiner for GeoRefRefiner {
             })
             .collect();
         let categories: Vec<Option<Category>> = prepared.iter().filter_map(|p| p.as_ref().ok()).map(|(c, _)| Some(*c)).collect();
-        let mut refined = self.run_steps(&inputs, options.iterations, &categories).into_iter().zip(&inputs);
+        let mut refined = self.run_steps(&inputs, options.iterations, options.first_step, &categories).into_iter().zip(&inputs);
         let priors = self.read_priors();
         prepared
             .into_iter()

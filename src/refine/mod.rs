@@ -42,11 +42,15 @@ pub struct RefineOptions {
     pub iterations: usize,
     /// Seed of the ball sampling; with the same seed the result is reproducible.
     pub seed: u64,
+    /// The number of the first step run, which picks its step gains ([`gains`]): 1 for a
+    /// detection; a tracked cloud continues its id's chain of steps on nearly the same
+    /// evidence, so it takes the gains of the steps after the detection's.
+    pub first_step: usize,
 }
 
 impl Default for RefineOptions {
     fn default() -> Self {
-        RefineOptions { iterations: 4, seed: 0 }
+        RefineOptions { iterations: 4, seed: 0, first_step: 1 }
     }
 }
 

@@ -526,7 +526,7 @@ fn worker_loop(queue: &FrameQueue<Pending>, params: &SharedParams, refiner: &Sha
     while let Some(mut p) = queue.pop_blocking() {
         stats.set_queue_depth(queue.len());
         let settings = params.settings();
-        let options = RefineOptions { iterations: settings.iterations, seed: settings.seed };
+        let options = RefineOptions { iterations: settings.iterations, seed: settings.seed, first_step: 1 };
         let started = Instant::now();
         tracker.set_config(settings.tracker);
         let plan = if settings.tracking {

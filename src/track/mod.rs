@@ -23,6 +23,14 @@
 //!
 //! Ids must be stable across frames on the input (`docs/bag-layout.md`): a cloud is
 //! tracked by its id alone.
+//!
+//! A seeded pose's centre is first carried by the object's motion since the frame it was
+//! refined in, measured by aligning the id's previous cloud onto its current one
+//! ([`motion`]); the network's steps then start from there, numbered after the
+//! detection's ([`RefineOptions::first_step`]), so they take the later steps' gains: a
+//! tracked cloud is nearly the same evidence the detection's steps already used.
+
+pub mod motion;
 
 use crate::frame::{Failure, Frame, FrameOutput};
 use crate::geometry::PoseEstimate;
@@ -32,6 +40,8 @@ use crate::msgs::pointcloud::decode_xyz;
 use crate::geometry::Camera;
 use crate::refine::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::status::StatusCode;
+use motion::{cloud_motion, strided, Motion, KEPT_POINTS};
+use nalgebra::Point3;
 use std::collections::HashMap;
 use std::time::Duration;
 
@@ -59,9 +69,19 @@ impl Default for TrackerConfig {
 struct Track {
     class: String,
     estimate: PoseEstimate,
+    /// A subset of the cloud `estimate` was refined on (at most [`KEPT_POINTS`]).
+    points: Vec<Point3<f32>>,
     stamp: Time,
     score: f64,
     frames_since_detection: u32,
+}
+
+/// `estimate` with its centre moved by `m` (the object's motion in the camera frame); the
+/// rotation is left to the network: an alignment of a near-symmetric body cannot see it
+/// turn about its axis, and carrying it cost mugs and cameras 5° (docs/training.md,
+/// "Session 16").
+fn carried(estimate: &PoseEstimate, m: &Motion) -> PoseEstimate {
+    PoseEstimate { translation: m.rotation * estimate.translation + m.translation, ..*estimate }
 }
 
 /// What [`Tracker::seed`] did to a frame, for [`Tracker::update`] and [`Tracker::annotate`].
@@ -128,7 +148,12 @@ impl Tracker {
     ) -> Vec<Result<Refinement, RefineError>> {
         // Seeded detections come after the frame's own.
         let own = detections.iter().position(|d| plan.tracked.contains_key(&d.id)).unwrap_or(detections.len());
-        let tracked = RefineOptions { iterations: self.config.iterations, ..*options };
+        // A tracked cloud's steps continue the chain its detection's steps began.
+        let tracked = RefineOptions {
+            iterations: self.config.iterations,
+            first_step: options.first_step.saturating_add(options.iterations),
+            ..*options
+        };
         let mut out = Vec::with_capacity(detections.len());
         for (group, opts) in [(&detections[..own], options), (&detections[own..], &tracked)] {
             for chunk in group.chunks(max_batch.max(1)) {
@@ -192,10 +217,10 @@ impl Tracker {
             }
             plan.tracked.insert(id.clone(), frames);
             match decode_xyz(&cloud) {
-                Ok(points) => seeded.push((
-                    Detection { id: id.clone(), class: track.class.clone(), initial: track.estimate, points },
-                    track.score,
-                )),
+                Ok(points) => {
+                    let initial = cloud_motion(&track.points, &points).map_or(track.estimate, |m| carried(&track.estimate, &m));
+                    seeded.push((Detection { id: id.clone(), class: track.class.clone(), initial, points }, track.score))
+                }
                 Err(e) => {
                     replace_failure(frame, &id, &track.class, StatusCode::MalformedCloud, e.to_string());
                 }
@@ -239,6 +264,7 @@ impl Tracker {
                 Track {
                     class: det.class.clone(),
                     estimate: last,
+                    points: strided(&det.points, KEPT_POINTS),
                     stamp: frame.header.stamp,
                     score: frame.scores.get(i).copied().unwrap_or(0.0),
                     frames_since_detection: tracked.unwrap_or(0),
@@ -434,5 +460,60 @@ mod tests {
         assert_eq!(t.len(), 1);
         let (f, _) = step(&mut t, frame(99, &[], &["a"]), 0.9);
         assert_eq!(f.detections.len(), 1, "still tracked from the frame-0 pose");
+    }
+
+    /// A box corner's three faces around `centre`, as a depth camera sees them.
+    fn corner(centre: Vector3<f32>) -> Vec<Point3<f32>> {
+        let mut v = Vec::new();
+        for i in 0..10 {
+            for j in 0..10 {
+                let (a, b) = (i as f32 * 0.008 - 0.04, j as f32 * 0.008 - 0.04);
+                for p in [Vector3::new(a, b, -0.04), Vector3::new(-0.04, a, b), Vector3::new(a, -0.04, b)] {
+                    v.push(Point3::from(centre + p));
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn a_seed_is_carried_by_its_clouds_motion() {
+        let mut t = Tracker::new(TrackerConfig::default());
+        let mut f = frame(0, &[("a", 0.0)], &[]);
+        f.detections[0].points = corner(Vector3::new(0.0, 0.0, 0.7));
+        step(&mut t, f, 0.9);
+        // The next frame's cloud is 1 cm to the right and 5 mm nearer.
+        let mut f = frame(33, &[], &["a"]);
+        f.unmatched_clouds.as_mut().unwrap()[0].cloud = encode_xyz(header(33), &corner(Vector3::new(0.01, 0.0, 0.695)));
+        let plan = t.seed(&mut f);
+        let seeded = f.detections[0].initial.translation - estimate(0.001).translation;
+        assert!((seeded - Vector3::new(0.01, 0.0, -0.005)).norm() < 5e-4, "{seeded:?}");
+        assert_eq!(f.detections[0].initial.rotation, Matrix3::identity(), "the rotation is left to the network");
+        assert_eq!(plan.frames_since_detection("a"), Some(1));
+    }
+
+    /// Records the options of every call.
+    struct Recorder(std::sync::Mutex<Vec<RefineOptions>>);
+    impl PoseRefiner for Recorder {
+        fn name(&self) -> &str {
+            "recorder"
+        }
+        fn refine_batch(&self, _: &Camera, d: &[Detection], o: &RefineOptions) -> Vec<Result<Refinement, RefineError>> {
+            self.0.lock().unwrap().push(*o);
+            d.iter().map(|d| Err(RefineError { id: d.id.clone(), code: StatusCode::Internal, reason: String::new() })).collect()
+        }
+    }
+
+    #[test]
+    fn tracked_clouds_continue_the_detections_step_numbering() {
+        let mut t = Tracker::new(TrackerConfig { iterations: 2, ..TrackerConfig::default() });
+        step(&mut t, frame(0, &[("a", 0.0)], &[]), 0.9);
+        let mut f = frame(33, &[("b", 0.1)], &["a"]);
+        let plan = t.seed(&mut f);
+        let rec = Recorder(Default::default());
+        let options = RefineOptions { iterations: 4, seed: 5, first_step: 1 };
+        t.refine(&rec, &Camera::REAL275, &f.detections, &plan, &options, 16);
+        let calls = rec.0.into_inner().unwrap();
+        assert_eq!(calls, [options, RefineOptions { iterations: 2, seed: 5, first_step: 5 }]);
     }
 }
