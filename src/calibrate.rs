@@ -13,7 +13,7 @@
 //! or recorded with settings of their own; detections and ground truth pair by stamp and
 //! id, as `georef synth` writes them.
 
-use crate::bag::{BagError, BagReader};
+use crate::bag::{BagError, BagInput};
 use crate::eval::rotation_error_deg;
 use crate::frame::{parse_ground_truth, GroundTruthObject, Pairer, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
 use crate::geometry::{Camera, Category, PoseEstimate};
@@ -45,13 +45,15 @@ pub struct TruthCount {
     pub unpaired: usize,
 }
 
-/// Reads the frames of a bag whose detections have ground truth of the same stamp and id.
-pub fn frames_with_truth(path: &Path) -> Result<(Vec<TruthFrame>, TruthCount), BagError> {
+/// Reads the frames of a bag (an MCAP file or a rosbag2 directory) whose detections have
+/// ground truth of the same stamp and id. A damaged bag is refused: gains fitted on the
+/// part before the damage would silently describe other data than the operator named.
+pub fn frames_with_truth(path: &Path) -> Result<(Vec<TruthFrame>, TruthCount), CalibrateError> {
     let mut pairer = Pairer::new(64);
     let mut frames = Vec::new();
     let mut truth: HashMap<(i32, u32, String), GroundTruthObject> = HashMap::new();
-    for msg in BagReader::open(path)? {
-        let msg = msg?;
+    for msg in BagInput::open(path)?.messages() {
+        let msg = msg.map_err(|d| CalibrateError::Damaged(d.to_string()))?;
         match msg.topic() {
             TOPIC_CAMERA_INFO => frames.extend(pairer.push_camera_info(&msg.decode::<CameraInfo>()?)),
             TOPIC_OBJECT_CLOUDS => frames.extend(pairer.push_clouds(msg.decode::<ObjectCloudArray>()?)),
@@ -140,6 +142,12 @@ pub struct StepFit {
 /// Why calibration could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum CalibrateError {
+    /// The bag could not be opened or a message not decoded.
+    #[error(transparent)]
+    Bag(#[from] BagError),
+    /// The bag is damaged.
+    #[error("the bag is damaged: {0}")]
+    Damaged(String),
     /// No detection could be refined, so nothing can be fitted.
     #[error("no detection with ground truth was refined (check that detections and ground truth share stamps and ids)")]
     NoData,

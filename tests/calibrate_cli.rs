@@ -75,6 +75,13 @@ fn gains_are_fitted_written_beside_the_weights_and_used_by_replay_unless_paper_s
     assert_eq!(paper, bare, "--paper-steps is the model without a gains file");
     assert_ne!(with, paper, "the fitted gains change the refinement");
 
+    // A damaged bag is refused, not fitted on its first half.
+    let bytes = std::fs::read(dir.join("val.mcap")).unwrap();
+    std::fs::write(dir.join("cut.mcap"), &bytes[..bytes.len() / 2]).unwrap();
+    let cut = georef(&["calibrate", "--bag", "cut.mcap", "--model", "m.safetensors", "--out", "cut.steps.json"], dir);
+    let err = String::from_utf8_lossy(&cut.stderr);
+    assert!(!cut.status.success() && err.contains("damaged") && !dir.join("cut.steps.json").exists(), "{err}");
+
     // The output may not replace an input, and a broken gains file is named.
     let refused = georef(&["calibrate", "--bag", "val.mcap", "--model", "m.safetensors", "--out", "val.mcap"], dir);
     assert!(!refused.status.success());

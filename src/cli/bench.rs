@@ -8,13 +8,13 @@ use georef::model::{Config, CpuMode, GeoRef};
 use georef::priors::Priors;
 use georef::refine::gains::StepGains;
 use georef::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
-
-use super::replay::load_network;
 use nalgebra::{Point3, Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+use super::replay::load_network;
 
 /// A network width preset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
