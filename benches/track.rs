@@ -11,8 +11,11 @@ use georef::track::motion::{cloud_motion, strided, KEPT_POINTS};
 use nalgebra::Point3;
 use std::collections::HashMap;
 
-/// (previous, current) cloud pairs of the first two frames, by id.
-fn pairs() -> Vec<(Vec<Point3<f32>>, Vec<Point3<f32>>)> {
+/// One object's cloud in two consecutive frames: (previous, current).
+type CloudPair = (Vec<Point3<f32>>, Vec<Point3<f32>>);
+
+/// The cloud pairs of the first two frames, by id.
+fn pairs() -> Vec<CloudPair> {
     let bag = concat!(env!("CARGO_MANIFEST_DIR"), "/bags/sequence.mcap");
     let mut frames: Vec<HashMap<String, Vec<Point3<f32>>>> = Vec::new();
     for msg in BagReader::open(bag).expect("bags/sequence.mcap") {
