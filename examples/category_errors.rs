@@ -15,10 +15,8 @@ use candle_core::Device;
 use georef::calibrate::frames_with_truth;
 use georef::frame::GroundTruthObject;
 use georef::geometry::PoseEstimate;
-use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
-use georef::refine::gains::StepGains;
-use georef::refine::{GeoRefRefiner, PoseRefiner, RefineOptions};
+use georef::refine::{load_network, GeoRefRefiner, PoseRefiner, RefineOptions};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -52,11 +50,9 @@ fn main() -> anyhow::Result<()> {
     let bag = PathBuf::from(args.next().context("usage: category_errors BAG [WEIGHTS] [ITERATIONS]")?);
     let weights = PathBuf::from(args.next().unwrap_or_else(|| "config/models/georef.safetensors".into()));
     let iterations: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(4);
-    let device = Device::Cpu;
-    let cfg = Config::load(&Config::path_beside(&weights)).context("reading the model config beside the weights")?;
     // The step gains beside the weights apply, as in `georef replay`.
-    let refiner = GeoRefRefiner::new(GeoRef::load(&cfg, &weights, &device)?, Priors::load_dir(&Priors::shipped_dir())?, device)
-        .with_step_gains(StepGains::load_beside(&weights)?);
+    let (network, gains) = load_network(&weights, &Device::Cpu).map_err(anyhow::Error::msg)?;
+    let refiner = GeoRefRefiner::new(network, Priors::load_dir(&Priors::shipped_dir())?, Device::Cpu).with_step_gains(gains);
 
     let (frames, _) = frames_with_truth(&bag)?;
 

@@ -12,10 +12,8 @@ use anyhow::Context;
 use georef::calibrate::frames_with_truth;
 use georef::eval::rotation_error_deg;
 use georef::geometry::{Category, PoseEstimate};
-use georef::model::{Config, GeoRef};
 use georef::priors::Priors;
-use georef::refine::gains::StepGains;
-use georef::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
+use georef::refine::{load_network, Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
 use nalgebra::{Rotation3, Vector3};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -27,9 +25,8 @@ fn main() -> anyhow::Result<()> {
     let per_side: i32 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(1);
     let weights = PathBuf::from("config/models/georef.safetensors");
     let device = candle_core::Device::Cpu;
-    let cfg = Config::load(&Config::path_beside(&weights))?;
-    let refiner = GeoRefRefiner::new(GeoRef::load(&cfg, &weights, &device)?, Priors::load_dir(&Priors::shipped_dir())?, device)
-        .with_step_gains(StepGains::load_beside(&weights)?);
+    let (network, gains) = load_network(&weights, &device).map_err(anyhow::Error::msg)?;
+    let refiner = GeoRefRefiner::new(network, Priors::load_dir(&Priors::shipped_dir())?, device).with_step_gains(gains);
     let (frames, _) = frames_with_truth(&bag)?;
     let offsets: Vec<f64> = (-per_side..=per_side).map(|k| k as f64 * delta).collect();
     // category → (plain, by fit, oracle) counts within 5°, within 5°2cm, n

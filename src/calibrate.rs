@@ -161,22 +161,23 @@ struct Sample {
     y_symmetric: bool,
 }
 
-/// Fits step gains for `refiner`'s network on `frames`, keeping whatever gains it has for
-/// categories with fewer than `cfg.min_detections` detections (gains of 1 unless set).
-/// Returns the refiner with the fitted gains, the gains, and one [`StepFit`] per category
-/// and step.
+/// Fits step gains for `refiner`'s network on `frames`, from the paper's loop (any gains
+/// the refiner had are replaced). A category with fewer than `cfg.min_detections`
+/// detections at a step gets gain 1 there. Returns the refiner with the fitted gains,
+/// the gains (`cfg.steps` entries per fitted category), and one [`StepFit`] per
+/// category and step fitted.
 pub fn fit_gains(
     mut refiner: GeoRefRefiner,
     frames: &[TruthFrame],
     cfg: &FitConfig,
 ) -> Result<(GeoRefRefiner, StepGains, Vec<StepFit>), CalibrateError> {
-    let mut gains = refiner.step_gains().clone();
+    // Before step k every list holds the gains of steps 1..k.
+    let mut gains = StepGains::paper();
     let mut fits = Vec::new();
     for step in 1..=cfg.steps {
-        // The fitted gains up to step − 1, and the whole update at this step.
+        // The gains fitted for the earlier steps, and the whole update at this one.
         let mut probe = gains.clone();
         for list in probe.gains.values_mut() {
-            list.truncate(step - 1);
             list.push(Gain::ONE);
         }
         refiner = refiner.with_step_gains(probe);
@@ -203,11 +204,9 @@ pub fn fit_gains(
             list.push(fit.gain);
             fits.push(fit);
         }
-    }
-    // A category fitted at every step keeps exactly `cfg.steps` entries; pad the others.
-    for list in gains.gains.values_mut() {
-        let last = list.last().copied().unwrap_or(Gain::ONE);
-        list.resize(cfg.steps, last);
+        for list in gains.gains.values_mut() {
+            list.resize(step, Gain::ONE);
+        }
     }
     refiner = refiner.with_step_gains(gains.clone());
     Ok((refiner, gains, fits))

@@ -44,7 +44,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}: {} detections with ground truth, {} without", bag.display(), count.paired, count.unpaired);
         frames.extend(f);
     }
-    // Fit from the paper's loop: a gains file already beside the weights is not a start.
     let (network, _) = load_network(&model)?;
     let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
     let refiner = GeoRefRefiner::new(network, priors, Device::Cpu);

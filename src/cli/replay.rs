@@ -64,21 +64,12 @@ pub fn shipped_model() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("config/models/georef.safetensors")
 }
 
-/// Loads GeoReF weights (with the `<stem>.json` config beside them, else the paper's
-/// widths) and the step gains beside them (gains of 1 when there are none).
+/// [`georef::refine::load_network`] on the CPU, with a hint when the file is missing.
 pub fn load_network(path: &Path) -> anyhow::Result<(GeoRef, StepGains)> {
     if !path.exists() {
         bail!("no model at {} (pass --model FILE, or --random-weights to test the plumbing)", path.display());
     }
-    let beside = Config::path_beside(path);
-    let cfg = if beside.exists() {
-        Config::load(&beside).with_context(|| format!("reading {}", beside.display()))?
-    } else {
-        Config::paper()
-    };
-    let model = GeoRef::load(&cfg, path, &Device::Cpu).with_context(|| format!("loading {}", path.display()))?;
-    let gains = StepGains::load_beside(path).with_context(|| format!("the step gains of {}", path.display()))?;
-    Ok((model, gains))
+    georef::refine::load_network(path, &Device::Cpu).map_err(anyhow::Error::msg)
 }
 
 impl RefinerArgs {

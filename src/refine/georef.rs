@@ -6,7 +6,7 @@ use super::sampling::ball_sample;
 use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_translation};
 use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::geometry::{Camera, Category, PoseEstimate};
-use crate::model::{DenseFeatures, GeoRef, HeadOutputs};
+use crate::model::{Config, DenseFeatures, GeoRef, HeadOutputs};
 use crate::priors::{PriorError, Priors};
 use crate::status::StatusCode;
 use candle_core::{DType, Device, Tensor};
@@ -51,6 +51,16 @@ pub struct SampledTrajectory {
     pub poses: Vec<PoseEstimate>,
     /// `heads[i]` are the raw outputs of step i + 1.
     pub heads: Vec<HeadStep>,
+}
+
+/// Loads GeoReF weights with the `<stem>.json` config beside them (the paper's widths
+/// without one) and the step gains beside them (`<stem>.steps.json`; gains of 1 without
+/// one): what replay, bench, calibrate and the node all load.
+pub fn load_network(weights: &Path, device: &Device) -> Result<(GeoRef, StepGains), String> {
+    let cfg = Config::load_beside(weights).map_err(|e| format!("model config for {}: {e}", weights.display()))?;
+    let gains = StepGains::load_beside(weights).map_err(|e| format!("step gains for {}: {e}", weights.display()))?;
+    let model = GeoRef::load(&cfg, weights, device).map_err(|e| format!("cannot load model {}: {e:#}", weights.display()))?;
+    Ok((model, gains))
 }
 
 /// GeoReF around a loaded network and the category priors.

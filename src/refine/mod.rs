@@ -16,7 +16,7 @@ pub mod select;
 pub mod update;
 
 pub use fit::Fit;
-pub use georef::{GeoRefRefiner, HeadStep, SampledInput, SampledTrajectory};
+pub use georef::{load_network, GeoRefRefiner, HeadStep, SampledInput, SampledTrajectory};
 
 use crate::geometry::{Camera, Category, PoseEstimate};
 use crate::status::StatusCode;

@@ -5,10 +5,9 @@
 //! consistent model and prior set.
 
 use crate::geometry::Category;
-use crate::model::{Config, GeoRef};
 use crate::priors::Priors;
 use crate::refine::gains::StepGains;
-use crate::refine::GeoRefRefiner;
+use crate::refine::{load_network, GeoRefRefiner};
 use crate::ros::param_server::ParamEffects;
 use crate::ros::params::Settings;
 use candle_core::Device;
@@ -19,15 +18,6 @@ use std::sync::{Arc, RwLock};
 /// The shared, replaceable refiner.
 pub type SharedRefiner = Arc<RwLock<GeoRefRefiner>>;
 
-/// Loads a network, its config (`<stem>.json` beside the weights) and its step gains
-/// (`<stem>.steps.json`; gains of 1 without one).
-pub fn load_model(path: &Path) -> Result<(GeoRef, StepGains), String> {
-    let cfg = Config::load_beside(path).map_err(|e| format!("model config for {}: {e}", path.display()))?;
-    let gains = StepGains::load_beside(path).map_err(|e| format!("step gains for {}: {e}", path.display()))?;
-    let model =
-        GeoRef::load(&cfg, path, &Device::Cpu).map_err(|e| format!("cannot load model {}: {e:#}", path.display()))?;
-    Ok((model, gains))
-}
 
 /// Loads every prior of `settings`; any bad file is an error naming it.
 pub fn load_priors(settings: &Settings) -> Result<Priors, String> {
@@ -49,7 +39,7 @@ fn chosen_gains(settings: &Settings, beside: StepGains) -> StepGains {
 
 /// Builds the refiner of `settings` (CPU).
 pub fn build(settings: &Settings) -> Result<GeoRefRefiner, String> {
-    let (model, gains) = load_model(&settings.model_path)?;
+    let (model, gains) = load_network(&settings.model_path, &Device::Cpu)?;
     Ok(GeoRefRefiner::new(model, load_priors(settings)?, Device::Cpu).with_step_gains(chosen_gains(settings, gains)))
 }
 
@@ -91,7 +81,7 @@ impl ParamEffects for EngineEffects {
             return Ok(());
         }
         if name == "model_path" {
-            let (model, gains) = load_model(Path::new(path))?;
+            let (model, gains) = load_network(Path::new(path), &Device::Cpu)?;
             let mut r = self.refiner.write().unwrap_or_else(|e| e.into_inner());
             let current = r.num_points();
             if model.config().num_points() != current {
