@@ -1,13 +1,14 @@
-//! What tracking adds to a tracked cloud's network step: the alignment of the id's
-//! previous cloud onto its current one (`track::motion::cloud_motion`), on two
-//! consecutive clouds of every object in the first frames of `bags/sequence.mcap`.
+//! What tracking adds to a tracked cloud's network step: the alignment of each id's
+//! previous cloud onto its current one and of the scene's shared motion
+//! (`track::motion::scene_motions`), on two consecutive clouds of every object in the
+//! first frames of `bags/sequence.mcap`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use georef::bag::BagReader;
 use georef::frame::TOPIC_OBJECT_CLOUDS;
 use georef::msgs::georef_msgs::ObjectCloudArray;
 use georef::msgs::pointcloud::decode_xyz;
-use georef::track::motion::{cloud_motion, strided, KEPT_POINTS};
+use georef::track::motion::{scene_motions, strided, KEPT_POINTS};
 use nalgebra::Point3;
 use std::collections::HashMap;
 
@@ -38,8 +39,9 @@ fn pairs() -> Vec<CloudPair> {
 fn bench(c: &mut Criterion) {
     let pairs = pairs();
     assert!(!pairs.is_empty());
-    c.bench_function(&format!("cloud_motion, {} objects of one frame", pairs.len()), |b| {
-        b.iter(|| pairs.iter().map(|(p, q)| cloud_motion(p, q).is_some() as usize).sum::<usize>())
+    let refs: Vec<(&[Point3<f32>], &[Point3<f32>])> = pairs.iter().map(|(p, q)| (p.as_slice(), q.as_slice())).collect();
+    c.bench_function(&format!("scene_motions, {} objects of one frame", pairs.len()), |b| {
+        b.iter(|| scene_motions(&refs).iter().filter(|m| m.is_some()).count())
     });
 }
 

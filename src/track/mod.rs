@@ -40,7 +40,7 @@ use crate::msgs::pointcloud::decode_xyz;
 use crate::geometry::Camera;
 use crate::refine::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::status::StatusCode;
-use motion::{cloud_motion, strided, Motion, KEPT_POINTS};
+use motion::{scene_motions, strided, Carry, KEPT_POINTS};
 use nalgebra::Point3;
 use std::collections::HashMap;
 use std::time::Duration;
@@ -76,12 +76,16 @@ struct Track {
     frames_since_detection: u32,
 }
 
-/// `estimate` with its centre moved by `m` (the object's motion in the camera frame); the
-/// rotation is left to the network: an alignment of a near-symmetric body cannot see it
-/// turn about its axis, and carrying it cost mugs and cameras 5° (docs/training.md,
-/// "Session 16").
-fn carried(estimate: &PoseEstimate, m: &Motion) -> PoseEstimate {
-    PoseEstimate { translation: m.rotation * estimate.translation + m.translation, ..*estimate }
+/// `estimate` moved by the object's motion in the camera frame: its centre always, its
+/// rotation only by the scene's shared motion. One object's own alignment cannot see a
+/// near-symmetric body turn about its axis, and carrying its rotation cost mugs and
+/// cameras 5° (docs/training.md, "Session 16").
+fn carried(estimate: &PoseEstimate, carry: &Carry) -> PoseEstimate {
+    let (own, rotation) = match carry {
+        Carry::Scene { scene, own } => (own, scene.rotation * estimate.rotation),
+        Carry::Own(own) => (own, estimate.rotation),
+    };
+    PoseEstimate { translation: own.rotation * estimate.translation + own.translation, rotation, size: estimate.size }
 }
 
 /// What [`Tracker::seed`] did to a frame, for [`Tracker::update`] and [`Tracker::annotate`].
@@ -189,7 +193,8 @@ impl Tracker {
         // Seeded detections come in id order, so a frame's batch is the same every run.
         ids.sort();
         let mut lost = Vec::new();
-        let mut seeded = Vec::new();
+        // (id, its cloud's points) of every id refined from its track this frame.
+        let mut candidates = Vec::new();
         for id in ids {
             let track = &self.tracks[&id];
             let frames = track.frames_since_detection + 1;
@@ -217,14 +222,18 @@ impl Tracker {
             }
             plan.tracked.insert(id.clone(), frames);
             match decode_xyz(&cloud) {
-                Ok(points) => {
-                    let initial = cloud_motion(&track.points, &points).map_or(track.estimate, |m| carried(&track.estimate, &m));
-                    seeded.push((Detection { id: id.clone(), class: track.class.clone(), initial, points }, track.score))
-                }
-                Err(e) => {
-                    replace_failure(frame, &id, &track.class, StatusCode::MalformedCloud, e.to_string());
-                }
+                Ok(points) => candidates.push((id, points)),
+                Err(e) => replace_failure(frame, &id, &track.class, StatusCode::MalformedCloud, e.to_string()),
             }
+        }
+        let pairs: Vec<(&[Point3<f32>], &[Point3<f32>])> =
+            candidates.iter().map(|(id, points)| (self.tracks[id].points.as_slice(), points.as_slice())).collect();
+        let carries = scene_motions(&pairs);
+        let mut seeded = Vec::new();
+        for ((id, points), carry) in candidates.into_iter().zip(carries) {
+            let track = &self.tracks[&id];
+            let initial = carry.map_or(track.estimate, |c| carried(&track.estimate, &c));
+            seeded.push((Detection { id, class: track.class.clone(), initial, points }, track.score));
         }
         for (id, frames, reason) in lost {
             let class = self.tracks.remove(&id).map(|t| t.class).unwrap_or_default();
@@ -488,8 +497,31 @@ mod tests {
         let plan = t.seed(&mut f);
         let seeded = f.detections[0].initial.translation - estimate(0.001).translation;
         assert!((seeded - Vector3::new(0.01, 0.0, -0.005)).norm() < 5e-4, "{seeded:?}");
-        assert_eq!(f.detections[0].initial.rotation, Matrix3::identity(), "the rotation is left to the network");
+        assert_eq!(f.detections[0].initial.rotation, Matrix3::identity(), "a lone object's rotation is left to the network");
         assert_eq!(plan.frames_since_detection("a"), Some(1));
+    }
+
+    #[test]
+    fn seeds_of_objects_that_moved_together_turn_with_the_scene() {
+        let mut t = Tracker::new(TrackerConfig::default());
+        let centres = [Vector3::new(-0.1f32, 0.0, 0.7), Vector3::new(0.12, 0.05, 0.8)];
+        let mut f = frame(0, &[("a", -0.1), ("b", 0.12)], &[]);
+        for (d, c) in f.detections.iter_mut().zip(centres) {
+            d.points = corner(c);
+        }
+        step(&mut t, f, 0.9);
+        // The camera turns by 2° about its y axis and moves 5 mm sideways.
+        let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 2f64.to_radians()).into_inner();
+        let moved = |p: &Point3<f32>| Point3::from((turn * p.coords.cast::<f64>() + Vector3::new(0.005, 0.0, 0.0)).cast::<f32>());
+        let mut f = frame(33, &[], &["a", "b"]);
+        for (c, centre) in f.unmatched_clouds.as_mut().unwrap().iter_mut().zip(centres) {
+            c.cloud = encode_xyz(header(33), &corner(centre).iter().map(moved).collect::<Vec<_>>());
+        }
+        t.seed(&mut f);
+        for d in &f.detections {
+            let err = (((turn.transpose() * d.initial.rotation).trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+            assert!(err < 0.2, "{}: the seed's rotation is {err}° off the scene's turn", d.id);
+        }
     }
 
     /// Records the options of every call.

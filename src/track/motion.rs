@@ -7,14 +7,16 @@
 //! and a track seeded with the previous pose then lags. Two consecutive clouds of one
 //! object, though, are nearly the same surface seen a centimetre and a degree apart, so a
 //! rigid alignment of the one onto the other measures the motion without any shape
-//! model: the track's centre is carried by it before the network's step. (Its rotation
-//! is not: a mug's or a bottle's body aligns onto itself whatever it turned about its
-//! axis.)
+//! model: the track's pose is carried by it before the network's step. One object's
+//! alignment measures its centre's motion but not always its rotation (a mug's or a
+//! bottle's body aligns onto itself whatever it turned about its axis); the objects that
+//! moved with the camera, aligned together, measure the rotation too ([`scene_motions`]).
 
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Point3, Vector3};
 
 /// Points of the current cloud aligned (a strided subset, whatever the cloud's size).
-pub const SOURCE_POINTS: usize = 128;
+pub const SOURCE_POINTS: usize = 256;
 /// Points kept of a track's last cloud (a strided subset).
 pub const KEPT_POINTS: usize = 512;
 /// Alignment iterations at most.
@@ -53,50 +55,73 @@ fn centroid(points: &[Vector3<f64>]) -> Vector3<f64> {
     points.iter().sum::<Vector3<f64>>() / points.len() as f64
 }
 
-/// The motion that carries `previous` (the object's cloud in the frame its pose was last
-/// refined in) onto `current`: trimmed point-to-point ICP from the centroids' offset.
-/// `None` when either cloud has fewer than 8 finite points or the result is not a
-/// plausible camera motion (then the caller keeps the previous pose as it is).
-pub fn cloud_motion(previous: &[Point3<f32>], current: &[Point3<f32>]) -> Option<Motion> {
-    let target = to_f64(previous);
-    let source = to_f64(&strided(current, SOURCE_POINTS));
-    if target.len() < 8 || source.len() < 8 {
-        return None;
-    }
-    // Estimate the inverse motion (current → previous): the source moves, the target's
-    // nearest points stay fixed.
-    let mut rotation = Matrix3::identity();
-    let mut translation = centroid(&target) - centroid(&source);
-    let keep = ((source.len() as f64 * INLIER_SHARE).ceil() as usize).max(3);
-    let mut pairs: Vec<(f64, usize, usize)> = Vec::with_capacity(source.len());
-    for _ in 0..ITERATIONS {
-        pairs.clear();
-        for (i, s) in source.iter().enumerate() {
-            let moved = rotation * s + translation;
-            let (j, d) = target
-                .iter()
-                .enumerate()
-                .map(|(j, t)| (j, (t - moved).norm_squared()))
-                .min_by(|a, b| a.1.total_cmp(&b.1))?;
-            pairs.push((d, i, j));
+/// One object's two clouds, ready to align: `target` (the previous cloud) stays, `source`
+/// (a strided subset of the current one) moves.
+struct Views {
+    target: Vec<Vector3<f64>>,
+    /// `target` for nearest-neighbour queries.
+    tree: ImmutableKdTree<f64, 3>,
+    source: Vec<Vector3<f64>>,
+}
+
+impl Views {
+    /// `None` when either cloud has fewer than 8 finite points.
+    fn new(previous: &[Point3<f32>], current: &[Point3<f32>]) -> Option<Views> {
+        let (target, source) = (to_f64(previous), to_f64(&strided(current, SOURCE_POINTS)));
+        if target.len() < 8 || source.len() < 8 {
+            return None;
         }
+        let coords: Vec<[f64; 3]> = target.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let tree = ImmutableKdTree::new_from_slice(&coords).ok()?;
+        Some(Views { target, tree, source })
+    }
+
+    /// The closest [`INLIER_SHARE`] of (squared distance, source point, its nearest target
+    /// point) with the source moved by `(rotation, translation)`.
+    fn closest_pairs(&self, rotation: &Matrix3<f64>, translation: &Vector3<f64>) -> Vec<(f64, Vector3<f64>, Vector3<f64>)> {
+        let mut pairs: Vec<(f64, Vector3<f64>, Vector3<f64>)> = self
+            .source
+            .iter()
+            .filter_map(|s| {
+                let moved = rotation * s + translation;
+                let nearest = self.tree.query(&[moved.x, moved.y, moved.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
+                let t = self.target.get(usize::try_from(nearest.item).ok()?)?;
+                Some((nearest.distance, *s, *t))
+            })
+            .collect();
+        let keep = ((pairs.len() as f64 * INLIER_SHARE).ceil() as usize).clamp(3, pairs.len());
         pairs.select_nth_unstable_by(keep - 1, |a, b| a.0.total_cmp(&b.0));
-        let kept = &pairs[..keep];
-        let src_mean = kept.iter().map(|&(_, i, _)| source[i]).sum::<Vector3<f64>>() / keep as f64;
-        let tgt_mean = kept.iter().map(|&(_, _, j)| target[j]).sum::<Vector3<f64>>() / keep as f64;
-        let h: Matrix3<f64> =
-            kept.iter().map(|&(_, i, j)| (source[i] - src_mean) * (target[j] - tgt_mean).transpose()).sum();
+        pairs.truncate(keep);
+        pairs
+    }
+
+    /// The root mean square distance of the closest pairs under a motion of the source.
+    fn residual(&self, rotation: &Matrix3<f64>, translation: &Vector3<f64>) -> f64 {
+        let pairs = self.closest_pairs(rotation, translation);
+        (pairs.iter().map(|p| p.0).sum::<f64>() / pairs.len() as f64).sqrt()
+    }
+}
+
+/// Trimmed point-to-point ICP of every object's source onto its own target with one
+/// shared motion (current → previous), from `(rotation, translation)`. Each object's
+/// pairs are trimmed on their own, so one object's leak does not crowd out another's
+/// surface.
+fn align(
+    objects: &[&Views],
+    mut rotation: Matrix3<f64>,
+    mut translation: Vector3<f64>,
+) -> Option<(Matrix3<f64>, Vector3<f64>)> {
+    for _ in 0..ITERATIONS {
+        let pairs: Vec<_> = objects.iter().flat_map(|o| o.closest_pairs(&rotation, &translation)).collect();
+        let n = pairs.len() as f64;
+        let src_mean = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / n;
+        let tgt_mean = pairs.iter().map(|p| p.2).sum::<Vector3<f64>>() / n;
+        let h: Matrix3<f64> = pairs.iter().map(|(_, s, t)| (s - src_mean) * (t - tgt_mean).transpose()).sum();
         let svd = h.svd(true, true);
         let (u, v_t) = (svd.u?, svd.v_t?);
         // A flat or linear overlap leaves the rotation undetermined: keep the translation.
         let sv = svd.singular_values;
-        let next_rotation = if sv[1] > 1e-9 * sv[0].max(1e-30) {
-            let v = v_t.transpose();
-            let d = (v * u.transpose()).determinant().signum();
-            v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose()
-        } else {
-            rotation
-        };
+        let next_rotation = if sv[1] > 1e-9 * sv[0].max(1e-30) { proper_rotation(&u, &v_t) } else { rotation };
         let next_translation = tgt_mean - next_rotation * src_mean;
         let change = (next_rotation - rotation).norm() + (next_translation - translation).norm();
         rotation = next_rotation;
@@ -105,15 +130,133 @@ pub fn cloud_motion(previous: &[Point3<f32>], current: &[Point3<f32>]) -> Option
             break;
         }
     }
-    // Invert: previous → current.
-    let forward = Motion { rotation: rotation.transpose(), translation: -(rotation.transpose() * translation) };
+    Some((rotation, translation))
+}
+
+/// The rotation `V·diag(1, 1, ±1)·Uᵀ` of an SVD `U·Σ·Vᵀ` (Kabsch: no reflection).
+fn proper_rotation(u: &Matrix3<f64>, v_t: &Matrix3<f64>) -> Matrix3<f64> {
+    let v = v_t.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose()
+}
+
+/// The rotation nearest (in Frobenius norm) to the mean of `rotations`: a start for the
+/// shared motion that agrees with every object's own.
+fn mean_rotation(rotations: impl Iterator<Item = Matrix3<f64>>) -> Option<Matrix3<f64>> {
+    let sum: Matrix3<f64> = rotations.sum();
+    let svd = sum.transpose().svd(true, true);
+    Some(proper_rotation(&svd.u?, &svd.v_t?))
+}
+
+/// The previous → current motion of an alignment's current → previous one, if it is a
+/// plausible camera motion between two frames.
+fn forward(rotation: Matrix3<f64>, translation: Vector3<f64>) -> Option<Motion> {
+    let m = Motion { rotation: rotation.transpose(), translation: -(rotation.transpose() * translation) };
     // Clamped: an exact identity's trace may round above 3.
-    let angle = ((forward.rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
-    let plausible = forward.translation.iter().all(|c| c.is_finite())
-        && forward.translation.norm() <= MAX_TRANSLATION_M
+    let angle = ((m.rotation.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+    let plausible = m.translation.iter().all(|c| c.is_finite())
+        && m.translation.norm() <= MAX_TRANSLATION_M
         && angle.is_finite()
         && angle <= MAX_ROTATION_DEG;
-    plausible.then_some(forward)
+    plausible.then_some(m)
+}
+
+/// The motion that carries `previous` (the object's cloud in the frame its pose was last
+/// refined in) onto `current`: trimmed point-to-point ICP from the centroids' offset.
+/// `None` when either cloud has fewer than 8 finite points or the result is not a
+/// plausible camera motion (then the caller keeps the previous pose as it is).
+pub fn cloud_motion(previous: &[Point3<f32>], current: &[Point3<f32>]) -> Option<Motion> {
+    let views = Views::new(previous, current)?;
+    let (r, t) = align(&[&views], Matrix3::identity(), centroid(&views.target) - centroid(&views.source))?;
+    forward(r, t)
+}
+
+/// How far one object's pose can be carried to the current frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Carry {
+    /// The object moved with the rest of the scene (the camera's motion): the shared
+    /// motion, measured on every such object at once, carries its rotation; its own
+    /// motion, measured where its points are, its centre.
+    Scene {
+        /// The shared motion.
+        scene: Motion,
+        /// The object's own.
+        own: Motion,
+    },
+    /// Its own motion, whose rotation only its own surface measures (a mug's or a
+    /// bottle's body aligns onto itself whatever it turned about its axis): carry the
+    /// centre only.
+    Own(Motion),
+}
+
+/// A share above its own alignment's residual, plus this, that the scene's motion may
+/// leave on an object that moved with it: two alignments of one static object differ by
+/// sensor noise and newly seen surface, a millimetre or two, where an object moved by a
+/// hand leaves a centimetre.
+const SCENE_RESIDUAL_SLACK_M: f64 = 0.001;
+/// See [`SCENE_RESIDUAL_SLACK_M`].
+const SCENE_RESIDUAL_RATIO: f64 = 1.5;
+
+/// Each object's motion between two frames, from its (previous, current) clouds.
+///
+/// Objects that the camera's motion alone moved share one rigid motion, and together
+/// they measure its rotation far better than any one of them: their surfaces lie apart,
+/// so a turn moves them by a lever arm, where a lone mug or can body looks the same
+/// turned about its axis. So the motion is first aligned on all objects at once; an
+/// object whose own alignment explains its clouds clearly better than the shared one
+/// (it was moved by something else) is left out, the rest are aligned again, and every
+/// object the shared motion explains gets [`Carry::Scene`] when at least two do. The
+/// others get [`Carry::Own`], or `None` where their own alignment fails.
+pub fn scene_motions(pairs: &[(&[Point3<f32>], &[Point3<f32>])]) -> Vec<Option<Carry>> {
+    let views: Vec<Option<Views>> = pairs.iter().map(|(p, c)| Views::new(p, c)).collect();
+    // Each object's own motion: its forward motion, its alignment (a start for the shared
+    // one) and its residual.
+    let own: Vec<Option<(Motion, (Matrix3<f64>, Vector3<f64>), f64)>> = views
+        .iter()
+        .map(|v| {
+            let v = v.as_ref()?;
+            let (r, t) = align(&[v], Matrix3::identity(), centroid(&v.target) - centroid(&v.source))?;
+            Some((forward(r, t)?, (r, t), v.residual(&r, &t)))
+        })
+        .collect();
+    let mut members: Vec<usize> = (0..pairs.len()).filter(|&i| own[i].is_some()).collect();
+    let mut scene = None;
+    // At most two rounds: all objects, then those the first shared motion explains.
+    for _ in 0..2 {
+        if members.len() < 2 {
+            scene = None;
+            break;
+        }
+        let objects: Vec<&Views> = members.iter().filter_map(|&i| views[i].as_ref()).collect();
+        let starts: Vec<(Matrix3<f64>, Vector3<f64>)> = members.iter().filter_map(|&i| own[i].map(|o| o.1)).collect();
+        let start_t = starts.iter().map(|s| s.1).sum::<Vector3<f64>>() / starts.len() as f64;
+        let Some((r, t)) = mean_rotation(starts.iter().map(|s| s.0)).and_then(|start_r| align(&objects, start_r, start_t)) else {
+            scene = None;
+            break;
+        };
+        let explained: Vec<usize> = members
+            .iter()
+            .copied()
+            .filter(|&i| match (&views[i], own[i]) {
+                (Some(v), Some((_, _, own_residual))) => {
+                    v.residual(&r, &t) <= SCENE_RESIDUAL_RATIO * own_residual + SCENE_RESIDUAL_SLACK_M
+                }
+                _ => false,
+            })
+            .collect();
+        scene = forward(r, t).map(|m| (m, explained.clone()));
+        if explained.len() == members.len() {
+            break;
+        }
+        members = explained;
+    }
+    let scene = scene.filter(|(_, explained)| explained.len() >= 2);
+    (0..pairs.len())
+        .map(|i| match &scene {
+            Some((scene, explained)) if explained.contains(&i) => own[i].map(|(own, _, _)| Carry::Scene { scene: *scene, own }),
+            _ => own[i].map(|(m, _, _)| Carry::Own(m)),
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -159,6 +302,64 @@ mod tests {
         let centre = Vector3::new(0.05, -0.02, 0.7);
         let err = (m.rotation * centre + m.translation - (turn * centre + shift)).norm();
         assert!(err < 0.0015, "centre moved wrongly by {err} m");
+    }
+
+    /// The camera-facing half of a cylinder's side (a mug's or a can's body seen from the
+    /// side, axis along y): it looks the same turned about its axis.
+    fn cylinder_surface(n: usize, centre: Vector3<f64>, rng: &mut ChaCha8Rng) -> Vec<Vector3<f64>> {
+        (0..n)
+            .map(|_| {
+                let (a, y) = (rng.random_range(-1.4f64..1.4), rng.random_range(-0.05..0.05));
+                centre + Vector3::new(0.04 * a.sin(), y, -0.04 * a.cos())
+            })
+            .collect()
+    }
+
+    fn angle_deg(r: &Matrix3<f64>) -> f64 {
+        ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    #[test]
+    fn objects_that_moved_with_the_camera_share_its_rotation_and_one_moved_by_hand_does_not() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let offset = |v: Vec<Vector3<f64>>, d: Vector3<f64>| v.into_iter().map(|p| p + d).collect::<Vec<_>>();
+        // Two boxes and a cylinder apart on a table, and a box that a hand moves.
+        let scene = |rng: &mut ChaCha8Rng| {
+            vec![
+                offset(box_surface(600, rng), Vector3::new(-0.15, 0.0, 0.0)),
+                cylinder_surface(600, Vector3::new(0.0, 0.05, 0.75), rng),
+                offset(box_surface(600, rng), Vector3::new(0.12, 0.03, 0.1)),
+                offset(box_surface(600, rng), Vector3::new(0.0, -0.12, 0.05)),
+            ]
+        };
+        let turn = Rotation3::from_euler_angles(0.004, 0.012, -0.006).into_inner();
+        let shift = Vector3::new(-0.006, 0.002, 0.004);
+        let before = scene(&mut rng);
+        let mut after: Vec<Vec<Vector3<f64>>> = scene(&mut rng)
+            .into_iter()
+            .map(|o| o.iter().map(|p| turn * p + shift + Vector3::from_fn(|_, _| rng.random_range(-0.001..0.001))).collect())
+            .collect();
+        let hand = Vector3::new(0.02, 0.0, -0.01);
+        after[3].iter_mut().for_each(|p| *p += hand);
+        let (before, after): (Vec<_>, Vec<_>) = (before.iter().map(|o| points(o)).collect(), after.iter().map(|o| points(o)).collect());
+        let pairs: Vec<(&[Point3<f32>], &[Point3<f32>])> = before.iter().zip(&after).map(|(b, a)| (b.as_slice(), a.as_slice())).collect();
+        let carries = scene_motions(&pairs);
+        for (i, carry) in carries.iter().take(3).enumerate() {
+            let Some(Carry::Scene { scene, own }) = carry else { panic!("object {i} moved with the camera: {carry:?}") };
+            let err = angle_deg(&(turn.transpose() * scene.rotation));
+            assert!(err < 0.25, "object {i}: the shared rotation is off by {err}°");
+            let centre = before[i].iter().map(|p| p.coords.cast::<f64>()).sum::<Vector3<f64>>() / before[i].len() as f64;
+            let miss = (own.rotation * centre + own.translation - (turn * centre + shift)).norm();
+            // The cylinder's own alignment may spin about its axis, which moves its
+            // visible half's centroid a little.
+            assert!(miss < 0.003, "object {i}: its own motion moves its centre wrongly by {miss} m");
+        }
+        let Some(Carry::Own(m)) = carries[3] else { panic!("the moved box is not the scene's: {:?}", carries[3]) };
+        let centre = Vector3::new(0.05, -0.14, 0.75);
+        let miss = (m.rotation * centre + m.translation - (turn * centre + shift + hand)).norm();
+        assert!(miss < 0.002, "its own motion follows the hand, off by {miss} m");
+        // One object alone has no scene to share a rotation with.
+        assert!(matches!(scene_motions(&pairs[1..2])[..], [Some(Carry::Own(_))]));
     }
 
     #[test]
