@@ -8,15 +8,15 @@ use georef::bag::BagReader;
 use georef::frame::TOPIC_OBJECT_CLOUDS;
 use georef::msgs::georef_msgs::ObjectCloudArray;
 use georef::msgs::pointcloud::decode_xyz;
-use georef::track::motion::{scene_motions, strided, KEPT_POINTS};
+use georef::track::motion::{scene_motions, strided, CloudPair, KEPT_POINTS};
 use nalgebra::Point3;
 use std::collections::HashMap;
 
 /// One object's cloud in two consecutive frames: (previous, current).
-type CloudPair = (Vec<Point3<f32>>, Vec<Point3<f32>>);
+type OwnedPair = (Vec<Point3<f32>>, Vec<Point3<f32>>);
 
 /// The cloud pairs of the first two frames, by id.
-fn pairs() -> Vec<CloudPair> {
+fn pairs() -> Vec<OwnedPair> {
     let bag = concat!(env!("CARGO_MANIFEST_DIR"), "/bags/sequence.mcap");
     let mut frames: Vec<HashMap<String, Vec<Point3<f32>>>> = Vec::new();
     for msg in BagReader::open(bag).expect("bags/sequence.mcap") {
@@ -39,7 +39,7 @@ fn pairs() -> Vec<CloudPair> {
 fn bench(c: &mut Criterion) {
     let pairs = pairs();
     assert!(!pairs.is_empty());
-    let refs: Vec<(&[Point3<f32>], &[Point3<f32>])> = pairs.iter().map(|(p, q)| (p.as_slice(), q.as_slice())).collect();
+    let refs: Vec<CloudPair> = pairs.iter().map(|(p, q)| (p.as_slice(), q.as_slice())).collect();
     c.bench_function(&format!("scene_motions, {} objects of one frame", pairs.len()), |b| {
         b.iter(|| scene_motions(&refs).iter().filter(|m| m.is_some()).count())
     });

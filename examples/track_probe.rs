@@ -15,7 +15,7 @@ use georef::frame::{parse_ground_truth, GroundTruthObject, TOPIC_GROUND_TRUTH, T
 use georef::msgs::georef_msgs::ObjectCloudArray;
 use georef::msgs::pointcloud::decode_xyz;
 use georef::msgs::vision_msgs::Detection3DArray;
-use georef::track::motion::{scene_motions, strided, Carry, Motion, KEPT_POINTS};
+use georef::track::motion::{scene_motions, strided, Carry, CloudPair, Motion, KEPT_POINTS};
 use nalgebra::Point3;
 use std::collections::{BTreeMap, HashMap};
 
@@ -75,7 +75,7 @@ fn main() -> anyhow::Result<()> {
             ids.push((gb, ga));
             pairs.push((strided(prev, KEPT_POINTS), cur.as_slice()));
         }
-        let refs: Vec<(&[Point3<f32>], &[Point3<f32>])> = pairs.iter().map(|(p, c)| (p.as_slice(), *c)).collect();
+        let refs: Vec<CloudPair> = pairs.iter().map(|(p, c)| (p.as_slice(), *c)).collect();
         for ((gb, ga), carry) in ids.iter().zip(scene_motions(&refs)) {
             let s = stats.entry(ga.class.clone()).or_default();
             let e = explained.entry(ga.class.clone()).or_default();

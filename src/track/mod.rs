@@ -40,7 +40,7 @@ use crate::msgs::pointcloud::decode_xyz;
 use crate::geometry::Camera;
 use crate::refine::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::status::StatusCode;
-use motion::{scene_motions, strided, Carry, KEPT_POINTS};
+use motion::{scene_motions, strided, Carry, CloudPair, KEPT_POINTS};
 use nalgebra::Point3;
 use std::collections::HashMap;
 use std::time::Duration;
@@ -226,7 +226,7 @@ impl Tracker {
                 Err(e) => replace_failure(frame, &id, &track.class, StatusCode::MalformedCloud, e.to_string()),
             }
         }
-        let pairs: Vec<(&[Point3<f32>], &[Point3<f32>])> =
+        let pairs: Vec<CloudPair> =
             candidates.iter().map(|(id, points)| (self.tracks[id].points.as_slice(), points.as_slice())).collect();
         let carries = scene_motions(&pairs);
         let mut seeded = Vec::new();

@@ -197,6 +197,17 @@ const SCENE_RESIDUAL_SLACK_M: f64 = 0.001;
 /// See [`SCENE_RESIDUAL_SLACK_M`].
 const SCENE_RESIDUAL_RATIO: f64 = 1.5;
 
+/// One object's cloud in the frame its pose was last refined in, and in the current one.
+pub type CloudPair<'a> = (&'a [Point3<f32>], &'a [Point3<f32>]);
+
+/// One object's own alignment: its previous → current motion, the current → previous
+/// alignment it came from, and that alignment's residual (m).
+struct OwnMotion {
+    forward: Motion,
+    inverse: (Matrix3<f64>, Vector3<f64>),
+    residual: f64,
+}
+
 /// Each object's motion between two frames, from its (previous, current) clouds.
 ///
 /// Objects that the camera's motion alone moved share one rigid motion, and together
@@ -207,16 +218,14 @@ const SCENE_RESIDUAL_RATIO: f64 = 1.5;
 /// (it was moved by something else) is left out, the rest are aligned again, and every
 /// object the shared motion explains gets [`Carry::Scene`] when at least two do. The
 /// others get [`Carry::Own`], or `None` where their own alignment fails.
-pub fn scene_motions(pairs: &[(&[Point3<f32>], &[Point3<f32>])]) -> Vec<Option<Carry>> {
+pub fn scene_motions(pairs: &[CloudPair]) -> Vec<Option<Carry>> {
     let views: Vec<Option<Views>> = pairs.iter().map(|(p, c)| Views::new(p, c)).collect();
-    // Each object's own motion: its forward motion, its alignment (a start for the shared
-    // one) and its residual.
-    let own: Vec<Option<(Motion, (Matrix3<f64>, Vector3<f64>), f64)>> = views
+    let own: Vec<Option<OwnMotion>> = views
         .iter()
         .map(|v| {
             let v = v.as_ref()?;
             let (r, t) = align(&[v], Matrix3::identity(), centroid(&v.target) - centroid(&v.source))?;
-            Some((forward(r, t)?, (r, t), v.residual(&r, &t)))
+            Some(OwnMotion { forward: forward(r, t)?, inverse: (r, t), residual: v.residual(&r, &t) })
         })
         .collect();
     let mut members: Vec<usize> = (0..pairs.len()).filter(|&i| own[i].is_some()).collect();
@@ -228,7 +237,7 @@ pub fn scene_motions(pairs: &[(&[Point3<f32>], &[Point3<f32>])]) -> Vec<Option<C
             break;
         }
         let objects: Vec<&Views> = members.iter().filter_map(|&i| views[i].as_ref()).collect();
-        let starts: Vec<(Matrix3<f64>, Vector3<f64>)> = members.iter().filter_map(|&i| own[i].map(|o| o.1)).collect();
+        let starts: Vec<(Matrix3<f64>, Vector3<f64>)> = members.iter().filter_map(|&i| own[i].as_ref().map(|o| o.inverse)).collect();
         let start_t = starts.iter().map(|s| s.1).sum::<Vector3<f64>>() / starts.len() as f64;
         let Some((r, t)) = mean_rotation(starts.iter().map(|s| s.0)).and_then(|start_r| align(&objects, start_r, start_t)) else {
             scene = None;
@@ -237,9 +246,9 @@ pub fn scene_motions(pairs: &[(&[Point3<f32>], &[Point3<f32>])]) -> Vec<Option<C
         let explained: Vec<usize> = members
             .iter()
             .copied()
-            .filter(|&i| match (&views[i], own[i]) {
-                (Some(v), Some((_, _, own_residual))) => {
-                    v.residual(&r, &t) <= SCENE_RESIDUAL_RATIO * own_residual + SCENE_RESIDUAL_SLACK_M
+            .filter(|&i| match (&views[i], &own[i]) {
+                (Some(v), Some(o)) => {
+                    v.residual(&r, &t) <= SCENE_RESIDUAL_RATIO * o.residual + SCENE_RESIDUAL_SLACK_M
                 }
                 _ => false,
             })
@@ -253,8 +262,10 @@ pub fn scene_motions(pairs: &[(&[Point3<f32>], &[Point3<f32>])]) -> Vec<Option<C
     let scene = scene.filter(|(_, explained)| explained.len() >= 2);
     (0..pairs.len())
         .map(|i| match &scene {
-            Some((scene, explained)) if explained.contains(&i) => own[i].map(|(own, _, _)| Carry::Scene { scene: *scene, own }),
-            _ => own[i].map(|(m, _, _)| Carry::Own(m)),
+            Some((scene, explained)) if explained.contains(&i) => {
+                own[i].as_ref().map(|o| Carry::Scene { scene: *scene, own: o.forward })
+            }
+            _ => own[i].as_ref().map(|o| Carry::Own(o.forward)),
         })
         .collect()
 }
@@ -342,7 +353,7 @@ mod tests {
         let hand = Vector3::new(0.02, 0.0, -0.01);
         after[3].iter_mut().for_each(|p| *p += hand);
         let (before, after): (Vec<_>, Vec<_>) = (before.iter().map(|o| points(o)).collect(), after.iter().map(|o| points(o)).collect());
-        let pairs: Vec<(&[Point3<f32>], &[Point3<f32>])> = before.iter().zip(&after).map(|(b, a)| (b.as_slice(), a.as_slice())).collect();
+        let pairs: Vec<CloudPair> = before.iter().zip(&after).map(|(b, a)| (b.as_slice(), a.as_slice())).collect();
         let carries = scene_motions(&pairs);
         for (i, carry) in carries.iter().take(3).enumerate() {
             let Some(Carry::Scene { scene, own }) = carry else { panic!("object {i} moved with the camera: {carry:?}") };
