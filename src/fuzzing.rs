@@ -17,7 +17,7 @@ use crate::msgs::vision_msgs::Detection3DArray;
 pub const FUZZ_RECORD_LIMIT: usize = 16 << 20;
 
 /// The fuzz targets, by name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
-pub const TARGETS: [&str; 6] = ["mcap", "cdr", "pointcloud", "pickle", "ply", "params_yaml"];
+pub const TARGETS: [&str; 7] = ["mcap", "cdr", "pointcloud", "pickle", "ply", "params_yaml", "track"];
 
 /// Runs target `name` on `data`; `false` for an unknown name.
 pub fn run(name: &str, data: &[u8]) -> bool {
@@ -28,6 +28,7 @@ pub fn run(name: &str, data: &[u8]) -> bool {
         "pickle" => pickle(data),
         "ply" => ply(data),
         "params_yaml" => params_yaml(data),
+        "track" => track(data),
         _ => return false,
     }
     true
@@ -108,3 +109,47 @@ pub fn params_yaml(data: &[u8]) {
         let _ = relative_file_paths(text);
     }
 }
+
+/// Points per cloud the `track` target reads at most: the tracker's own bounds (a track
+/// keeps 512 points, the current cloud is strided to 256) make larger clouds cost the same.
+const TRACK_FUZZ_POINTS: usize = 1024;
+
+/// Reads `data` as up to 8 objects' (previous, current) clouds, each cloud a little-endian
+/// u16 point count then that many f32 (x, y, z) (cut short where the data ends), and runs
+/// the tracker's alignment ([`crate::track::motion::scene_motions`]) on them: every motion
+/// it returns must be finite.
+pub fn track(data: &[u8]) {
+    use crate::track::motion::{scene_motions, Carry, CloudPair, KEPT_POINTS};
+    use nalgebra::Point3;
+    let mut rest = data;
+    let mut cloud = |rest: &mut &[u8]| -> Option<Vec<Point3<f32>>> {
+        let (n, tail) = rest.split_first_chunk::<2>()?;
+        let n = (u16::from_le_bytes(*n) as usize).min(TRACK_FUZZ_POINTS).min(tail.len() / 12);
+        let points = tail[..n * 12]
+            .chunks_exact(12)
+            .map(|p| {
+                let f = |i: usize| f32::from_le_bytes([p[i], p[i + 1], p[i + 2], p[i + 3]]);
+                Point3::new(f(0), f(4), f(8))
+            })
+            .collect();
+        *rest = &tail[n * 12..];
+        Some(points)
+    };
+    let mut clouds = Vec::new();
+    while clouds.len() < 8 {
+        let (Some(previous), Some(current)) = (cloud(&mut rest), cloud(&mut rest)) else { break };
+        // A track keeps at most KEPT_POINTS of its previous cloud.
+        clouds.push((crate::track::motion::strided(&previous, KEPT_POINTS), current));
+    }
+    let pairs: Vec<CloudPair> = clouds.iter().map(|(p, c)| (p.as_slice(), c.as_slice())).collect();
+    for carry in scene_motions(&pairs).into_iter().flatten() {
+        let motions = match carry {
+            Carry::Scene { scene, own } => vec![scene, own],
+            Carry::Own(own) => vec![own],
+        };
+        for m in motions {
+            assert!(m.rotation.iter().chain(m.translation.iter()).all(|v| v.is_finite()), "a motion that is not finite: {m:?}");
+        }
+    }
+}
+

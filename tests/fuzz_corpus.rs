@@ -174,6 +174,20 @@ fn write_seeds() {
         seed("cdr", &topic.replace('/', "_"), &to_cdr(a).unwrap());
     }
     let pts = decode_xyz(&clouds.clouds[0].cloud).unwrap();
+    // The tracker's alignment: every object of the frame, seen again 5 mm to the right.
+    let mut track = Vec::new();
+    for oc in &clouds.clouds {
+        let pts = decode_xyz(&oc.cloud).unwrap();
+        for shift in [0.0f32, 0.005] {
+            track.extend_from_slice(&(pts.len() as u16).to_le_bytes());
+            for p in &pts {
+                for v in [p.x + shift, p.y, p.z] {
+                    track.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+        }
+    }
+    seed("track", "frame", &track);
     seed("pointcloud", "plain", &to_cdr(&clouds.clouds[0].cloud).unwrap());
     let layout = EncodeLayout {
         datatype: PointField::FLOAT64,

@@ -383,5 +383,13 @@ mod tests {
         assert_eq!(cloud_motion(&same, &far), None, "half a metre in one frame is no camera motion");
         let nan = vec![Point3::new(f32::NAN, 0.0, 0.7); 16];
         assert_eq!(cloud_motion(&nan, &same), None);
+        // A k-d tree of many identical points (a stuck sensor) is built and queried.
+        let stuck = vec![Point3::new(0.0f32, 0.0, 0.7); 600];
+        let m = cloud_motion(&stuck, &stuck).unwrap();
+        assert!(m.translation.norm() < 1e-12);
+        let pairs: Vec<CloudPair> = vec![(&stuck, &stuck), (&same, &same), (&nan, &same), (&[], &[])];
+        let carries = scene_motions(&pairs);
+        assert_eq!(carries.len(), 4);
+        assert!(carries[2].is_none() && carries[3].is_none(), "{carries:?}");
     }
 }
