@@ -1,4 +1,4 @@
-//! The object's motion between two frames, from its own clouds.
+//! Objects' motion between two frames, from their clouds.
 //!
 //! Objects are static and the camera moves, so between two camera frames a tracked
 //! object's pose in the camera frame changes by the camera's motion. The network reads
