@@ -121,8 +121,7 @@ const TRACK_FUZZ_POINTS: usize = 1024;
 pub fn track(data: &[u8]) {
     use crate::track::motion::{scene_motions, Carry, CloudPair, KEPT_POINTS};
     use nalgebra::Point3;
-    let mut rest = data;
-    let mut cloud = |rest: &mut &[u8]| -> Option<Vec<Point3<f32>>> {
+    fn cloud(rest: &mut &[u8]) -> Option<Vec<Point3<f32>>> {
         let (n, tail) = rest.split_first_chunk::<2>()?;
         let n = (u16::from_le_bytes(*n) as usize).min(TRACK_FUZZ_POINTS).min(tail.len() / 12);
         let points = tail[..n * 12]
@@ -134,7 +133,8 @@ pub fn track(data: &[u8]) {
             .collect();
         *rest = &tail[n * 12..];
         Some(points)
-    };
+    }
+    let mut rest = data;
     let mut clouds = Vec::new();
     while clouds.len() < 8 {
         let (Some(previous), Some(current)) = (cloud(&mut rest), cloud(&mut rest)) else { break };
