@@ -161,16 +161,6 @@ fn forward(rotation: Matrix3<f64>, translation: Vector3<f64>) -> Option<Motion> 
     plausible.then_some(m)
 }
 
-/// The motion that carries `previous` (the object's cloud in the frame its pose was last
-/// refined in) onto `current`: trimmed point-to-point ICP from the centroids' offset.
-/// `None` when either cloud has fewer than 8 finite points or the result is not a
-/// plausible camera motion (then the caller keeps the previous pose as it is).
-pub fn cloud_motion(previous: &[Point3<f32>], current: &[Point3<f32>]) -> Option<Motion> {
-    let views = Views::new(previous, current)?;
-    let (r, t) = align(&[&views], Matrix3::identity(), centroid(&views.target) - centroid(&views.source))?;
-    forward(r, t)
-}
-
 /// How far one object's pose can be carried to the current frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Carry {
@@ -324,6 +314,15 @@ mod tests {
                 centre + Vector3::new(0.04 * a.sin(), y, -0.04 * a.cos())
             })
             .collect()
+    }
+
+    /// One object's own motion, as the tracker gets it for a lone object.
+    fn cloud_motion(previous: &[Point3<f32>], current: &[Point3<f32>]) -> Option<Motion> {
+        match scene_motions(&[(previous, current)])[..] {
+            [Some(Carry::Own(m))] => Some(m),
+            [None] => None,
+            ref other => panic!("a lone object shares no scene motion: {other:?}"),
+        }
     }
 
     fn angle_deg(r: &Matrix3<f64>) -> f64 {
