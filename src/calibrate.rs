@@ -212,6 +212,115 @@ pub fn fit_gains(
     Ok((refiner, gains, fits))
 }
 
+/// The fit of one category's alignment gain: the mean truncated rotation errors (°)
+/// after the last step without the alignment, with the fitted share of its turn, and
+/// with the whole turn.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AlignFit {
+    /// The category.
+    pub category: Category,
+    /// Detections the fit used.
+    pub n: usize,
+    /// The fitted share of the alignment's turn (0: not aligned).
+    pub gain: f64,
+    /// Mean truncated rotation error without the alignment.
+    pub unchanged: f64,
+    /// The same with the fitted share.
+    pub fitted: f64,
+    /// The same with the whole turn.
+    pub full: f64,
+}
+
+/// Fits each category's share of the final alignment's turn ([`crate::refine::align`])
+/// after the refiner's steps with `gains`: every detection is refined once without the
+/// alignment and once with all of it, and the share in `0..=1` that minimises the mean
+/// truncated rotation error is chosen, ties going to the smaller share (an alignment
+/// that does not help is not run). Returns `gains` with the fitted shares.
+pub fn fit_alignment(
+    refiner: GeoRefRefiner,
+    frames: &[TruthFrame],
+    gains: StepGains,
+    cfg: &FitConfig,
+) -> Result<(GeoRefRefiner, StepGains, Vec<AlignFit>), CalibrateError> {
+    let options = RefineOptions { iterations: cfg.steps, seed: 0, first_step: 1 };
+    let last_poses = |refiner: &GeoRefRefiner| -> Vec<Option<(Category, PoseEstimate)>> {
+        frames
+            .iter()
+            .flat_map(|f| refiner.refine_batch(&f.camera, &f.detections, &options))
+            .map(|r| r.ok().and_then(|r| Some((r.category, *r.trajectory.last()?))))
+            .collect()
+    };
+    let plain = StepGains { align: BTreeMap::new(), ..gains.clone() };
+    let mut refiner = refiner.with_step_gains(plain.clone());
+    let before = last_poses(&refiner);
+    let mut whole = plain.clone();
+    whole.align = Category::ALL.iter().map(|c| (*c, 1.0)).collect();
+    refiner = refiner.with_step_gains(whole);
+    let after = last_poses(&refiner);
+    let truths = frames.iter().flat_map(|f| &f.truth);
+    let mut by_category: BTreeMap<Category, Vec<Sample>> = BTreeMap::new();
+    for ((b, a), gt) in before.into_iter().zip(after).zip(truths) {
+        let (Some((category, before)), Some((_, after))) = (b, a) else { continue };
+        let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
+        by_category.entry(category).or_default().push(Sample { before, after, truth: gt.estimate, y_symmetric });
+    }
+    if by_category.is_empty() {
+        return Err(CalibrateError::NoData);
+    }
+    let mut out = plain;
+    let mut fits = Vec::new();
+    for (category, samples) in by_category {
+        if samples.len() < cfg.min_detections {
+            continue;
+        }
+        let fit = fit_share(category, &samples, cfg);
+        if fit.gain > 0.0 {
+            out.align.insert(category, fit.gain);
+        }
+        fits.push(fit);
+    }
+    refiner = refiner.with_step_gains(out.clone());
+    Ok((refiner, out, fits))
+}
+
+/// The share of the alignment's turn (`before` → `after`) that minimises the mean
+/// truncated rotation error of `samples`, on the grid, ties to the smaller share.
+fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> AlignFit {
+    // Each detection's truncated rotation error with `share` of its turn.
+    let errors = |share: f64| -> Vec<f64> {
+        let g = Gain { rotation: share, ..Gain::ONE };
+        samples
+            .iter()
+            .map(|s| {
+                let delta = s.after.rotation * s.before.rotation.transpose();
+                let (r, _, _) = g.apply(&s.before.rotation, &s.before.translation, &s.before.size, &delta, &s.before.translation, &s.before.size);
+                rotation_error_deg(&r, &s.truth.rotation, s.y_symmetric).min(cfg.rotation_cap_deg)
+            })
+            .collect()
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let mean_error = |share: f64| mean(&errors(share));
+    let mut best = (mean_error(0.0), 0.0);
+    for i in 1..=cfg.grid {
+        let share = i as f64 / cfg.grid as f64;
+        let e = mean_error(share);
+        if e < best.0 - 1e-12 {
+            best = (e, share);
+        }
+    }
+    // The share is kept only if its improvement is more than twice its standard error
+    // over these detections: a category whose points barely inform the fit must not
+    // get a share from noise.
+    let base = errors(0.0);
+    let gain: Vec<f64> = base.iter().zip(errors(best.1)).map(|(b, a)| b - a).collect();
+    let m = mean(&gain);
+    let sd = (gain.iter().map(|g| (g - m) * (g - m)).sum::<f64>() / (gain.len().max(2) - 1) as f64).sqrt();
+    if m <= 2.0 * sd / (gain.len() as f64).sqrt() {
+        best = (mean(&base), 0.0);
+    }
+    AlignFit { category, n: samples.len(), gain: best.1, unchanged: mean_error(0.0), fitted: best.0, full: mean_error(1.0) }
+}
+
 /// The three gains of one category at one step, each by a grid search.
 fn fit_step(category: Category, step: usize, samples: &[Sample], cfg: &FitConfig) -> StepFit {
     let grid: Vec<f64> = (0..=cfg.grid).map(|i| i as f64 / cfg.grid as f64).collect();
@@ -300,5 +409,32 @@ mod tests {
             .collect();
         let fit = fit_step(Category::Laptop, 2, &samples, &FitConfig::default());
         assert_eq!((fit.gain.translation, fit.gain.rotation, fit.gain.size), (0.0, 0.0, 0.0), "{fit:?}");
+    }
+
+    #[test]
+    fn the_alignment_share_lands_on_the_truth_and_noise_gets_none() {
+        // Every alignment turns 8° past a truth 4° away: half of the turn is right.
+        let lands: Vec<Sample> = (0..40)
+            .map(|i| Sample {
+                before: pose(4.0 + 0.05 * i as f64, 0.0, 0.1),
+                after: pose(-4.0 - 0.05 * i as f64, 0.0, 0.1),
+                truth: pose(0.0, 0.0, 0.1),
+                y_symmetric: false,
+            })
+            .collect();
+        let fit = fit_share(Category::Mug, &lands, &FitConfig::default());
+        assert!((fit.gain - 0.5).abs() < 1e-9 && fit.fitted < 1e-6 && fit.unchanged > 4.0, "{fit:?}");
+        // Turns that help half the detections by as much as they hurt the other half,
+        // plus one that helps a little: a mean gain well inside its standard error.
+        let noise: Vec<Sample> = (0..40)
+            .map(|i| {
+                let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+                let to = if i == 0 { 1.5 } else { 3.0 + sign * 2.0 };
+                Sample { before: pose(3.0, 0.0, 0.1), after: pose(to, 0.0, 0.1), truth: pose(0.0, 0.0, 0.1), y_symmetric: false }
+            })
+            .collect();
+        let fit = fit_share(Category::Bowl, &noise, &FitConfig::default());
+        assert_eq!(fit.gain, 0.0, "{fit:?}");
+        assert_eq!(fit.fitted, fit.unchanged, "{fit:?}");
     }
 }

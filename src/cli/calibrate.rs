@@ -3,7 +3,7 @@
 
 use anyhow::{ensure, Context};
 use georef::atomic::refuse_overwriting;
-use georef::calibrate::{fit_gains, frames_with_truth, FitConfig};
+use georef::calibrate::{fit_alignment, fit_gains, frames_with_truth, FitConfig};
 use georef::refine::gains::StepGains;
 use georef::refine::GeoRefRefiner;
 use std::path::PathBuf;
@@ -48,7 +48,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let priors = Priors::load_dir(&Priors::shipped_dir()).context("loading the category priors")?;
     let refiner = GeoRefRefiner::new(network, priors, Device::Cpu);
     let cfg = FitConfig { steps: args.steps, ..FitConfig::default() };
-    let (_, mut gains, fits) = fit_gains(refiner, &frames, &cfg)?;
+    let (refiner, gains, fits) = fit_gains(refiner, &frames, &cfg)?;
     println!(
         "mean errors after each step, truncated at {} cm / {}° / {} (size, relative): no update → fitted gain → whole update",
         cfg.translation_cap_cm, cfg.rotation_cap_deg, cfg.size_cap
@@ -68,6 +68,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             col(1),
             col(2)
         );
+    }
+    let (_, mut gains, aligns) = fit_alignment(refiner, &frames, gains, &cfg)?;
+    println!(
+        "the final alignment's share of its turn, and the mean rotation error after step {} (°, truncated at {}): not aligned → fitted share → whole turn",
+        cfg.steps, cfg.rotation_cap_deg
+    );
+    println!("{:<7} {:>4}  {:>5}  {:>20}", "class", "n", "share", "rotation °");
+    for a in &aligns {
+        println!("{:<7} {:>4}  {:>5.2}  {:>20}", a.category.name(), a.n, a.gain, format!("{:.2}→{:.2}→{:.2}", a.unchanged, a.fitted, a.full));
     }
     let names: Vec<String> = args.bags.iter().map(|b| b.file_name().map_or_else(|| b.display().to_string(), |n| n.to_string_lossy().into_owned())).collect();
     gains.fitted_on = format!(

@@ -91,6 +91,10 @@ pub struct StepGains {
     pub fitted_on: String,
     /// `gains[category][k]` applies to step k + 1; later steps reuse the last entry.
     pub gains: BTreeMap<Category, Vec<Gain>>,
+    /// The share of the final alignment's turn ([`super::align`]) a category applies after
+    /// the last step; a category without an entry is not aligned.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub align: BTreeMap<Category, f64>,
 }
 
 /// Why a gains file could not be used.
@@ -136,9 +140,14 @@ impl StepGains {
         }
     }
 
-    /// Whether every gain is 1.
+    /// The share of the final alignment's turn `category` applies (0: not aligned).
+    pub fn align(&self, category: Category) -> f64 {
+        self.align.get(&category).copied().unwrap_or(0.0)
+    }
+
+    /// Whether every gain is 1 and nothing is aligned: the paper's loop.
     pub fn is_paper(&self) -> bool {
-        self.gains.values().flatten().all(|g| *g == Gain::ONE)
+        self.gains.values().flatten().all(|g| *g == Gain::ONE) && self.align.values().all(|a| *a == 0.0)
     }
 
     /// The gains file that belongs to a weights file: `<stem>.steps.json` beside it.
@@ -173,6 +182,11 @@ impl StepGains {
             }
             for (k, g) in list.iter().enumerate() {
                 g.check().map_err(|e| format!("{category}, step {}: {e}", k + 1))?;
+            }
+        }
+        for (category, a) in &self.align {
+            if !(a.is_finite() && (0.0..=1.0).contains(a)) {
+                return Err(format!("{category}: alignment gain {a} is not within 0..=1"));
             }
         }
         Ok(())
@@ -231,6 +245,7 @@ mod tests {
         assert_eq!(StepGains::load_beside(&weights).unwrap(), StepGains::paper(), "no file: the paper's loop");
         let mut gains = StepGains { fitted_on: "test".into(), ..StepGains::paper() };
         gains.gains.insert(Category::Camera, vec![Gain { translation: 0.5, rotation: 0.0, size: 1.0 }]);
+        gains.align.insert(Category::Mug, 0.75);
         gains.save(&StepGains::path_beside(&weights)).unwrap();
         assert_eq!(StepGains::load_beside(&weights).unwrap(), gains);
 
@@ -240,6 +255,7 @@ mod tests {
             (r#"{"gains": {"camera": [{"translation": 1, "rotation": 2.5, "size": 1}]}}"#, "rotation gain 2.5"),
             (r#"{"gains": {"teapot": []}}"#, "parsing"),
             (r#"{"gains": {}, "extra": 1}"#, "parsing"),
+            (r#"{"gains": {}, "align": {"mug": 1.5}}"#, "alignment gain 1.5"),
         ] {
             std::fs::write(&bad, text).unwrap();
             let err = StepGains::load(&bad).unwrap_err().to_string();

@@ -1,5 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
+use super::align::{aligned_rotation, AlignConfig, AlignPrior};
 use super::fit::fit;
 use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
@@ -10,11 +11,13 @@ use crate::model::{Config, DenseFeatures, GeoRef, HeadOutputs};
 use crate::priors::{PriorError, Priors};
 use crate::status::StatusCode;
 use candle_core::{DType, Device, Tensor};
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Point3, Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::RwLock;
+use std::sync::{Arc, RwLock};
 
 /// One detection's network input, already sampled: what the parity fixture records.
 #[derive(Debug, Clone)]
@@ -68,6 +71,8 @@ pub struct GeoRefRefiner {
     model: GeoRef,
     /// Behind a lock so that a running node can swap a prior through a shared refiner.
     priors: RwLock<Priors>,
+    /// The priors' normals for the final alignment, estimated on first use.
+    align_priors: RwLock<BTreeMap<Category, Arc<AlignPrior>>>,
     gains: StepGains,
     device: Device,
 }
@@ -76,7 +81,7 @@ impl GeoRefRefiner {
     /// A refiner running `model` (whose tensors live on `device`) with `priors`, applying
     /// every step's whole update (the paper's loop).
     pub fn new(model: GeoRef, priors: Priors, device: Device) -> GeoRefRefiner {
-        GeoRefRefiner { model, priors: RwLock::new(priors), gains: StepGains::paper(), device }
+        GeoRefRefiner { model, priors: RwLock::new(priors), align_priors: RwLock::default(), gains: StepGains::paper(), device }
     }
 
     /// The same refiner applying `gains` of each step's update ([`super::gains`]).
@@ -109,7 +114,66 @@ impl GeoRefRefiner {
     pub fn set_prior(&self, category: Category, path: &Path) -> Result<(), PriorError> {
         // A prior file is a few kB: reading it under the lock stalls refinement briefly.
         let mut priors = self.priors.write().unwrap_or_else(|poisoned| poisoned.into_inner());
-        priors.set(category, path)
+        priors.set(category, path)?;
+        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).remove(&category);
+        Ok(())
+    }
+
+    /// The alignment's view of `category`'s prior (`None` without a prior).
+    fn align_prior(&self, category: Category) -> Option<Arc<AlignPrior>> {
+        if let Some(p) = self.align_priors.read().unwrap_or_else(|poisoned| poisoned.into_inner()).get(&category) {
+            return Some(p.clone());
+        }
+        let prior = Arc::new(AlignPrior::new(self.read_priors().get(category)?));
+        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(category, prior.clone());
+        Some(prior)
+    }
+
+    /// Turns each trajectory's last rotation by its category's share of the final
+    /// alignment's turn ([`super::align`]); detections of other categories, or whose
+    /// points give no fit, keep the network's rotation.
+    fn align_last(&self, trajectories: &mut [Result<SampledTrajectory, RefineError>], clouds: &[&[Point3<f32>]], categories: &[Option<Category>]) {
+        let cfg = AlignConfig::default();
+        let category_of = |i: usize| categories.get(i).copied().flatten();
+        let jobs: Vec<(usize, f64, Arc<AlignPrior>)> = categories
+            .iter()
+            .enumerate()
+            .filter_map(|(i, c)| {
+                let c = (*c)?;
+                let share = self.gains.align(c);
+                (share > 0.0 && trajectories[i].is_ok()).then_some(())?;
+                Some((i, share, self.align_prior(c)?))
+            })
+            .collect();
+        let turned: Vec<(usize, Option<nalgebra::Matrix3<f64>>)> = jobs
+            .par_iter()
+            .map(|(i, share, prior)| {
+                let Ok(traj) = &trajectories[*i] else { return (*i, None) };
+                let last = traj.poses.last().expect("a trajectory starts with its initial pose");
+                let mut fitted = aligned_rotation(&cfg, prior, clouds[*i], &last.rotation, &last.translation, &last.size);
+                if category_of(*i).is_some_and(Category::is_y_symmetric) {
+                    // A body of revolution's points say nothing about its turn about
+                    // the axis: keep only the turn that tilts the axis.
+                    fitted = fitted.map(|r| {
+                        let swing = Rotation3::rotation_between(&(last.rotation * Vector3::y()), &(r * Vector3::y()))
+                            .unwrap_or_else(Rotation3::identity);
+                        swing.into_inner() * last.rotation
+                    });
+                }
+                let partial = fitted.map(|r| {
+                    let turn = Rotation3::from_matrix_unchecked(r * last.rotation.transpose());
+                    turn.powf(*share).into_inner() * last.rotation
+                });
+                (*i, partial)
+            })
+            .collect();
+        for (i, rotation) in turned {
+            if let (Some(r), Ok(traj)) = (rotation, &mut trajectories[i]) {
+                if let Some(last) = traj.poses.last_mut() {
+                    last.rotation = r;
+                }
+            }
+        }
     }
 
     fn read_priors(&self) -> std::sync::RwLockReadGuard<'_, Priors> {
@@ -401,17 +465,23 @@ impl PoseRefiner for GeoRefRefiner {
         options: &RefineOptions,
     ) -> Vec<Result<Refinement, RefineError>> {
         let mut inputs = Vec::with_capacity(detections.len());
+        let mut clouds = Vec::with_capacity(detections.len());
         let prepared: Vec<Result<(Category, usize), RefineError>> = detections
             .iter()
             .enumerate()
             .map(|(i, d)| {
                 let (category, input, dropped) = self.prepare(camera, d, detection_seed(options.seed, i, &d.id))?;
                 inputs.push(input);
+                clouds.push(d.points.as_slice());
                 Ok((category, dropped))
             })
             .collect();
         let categories: Vec<Option<Category>> = prepared.iter().filter_map(|p| p.as_ref().ok()).map(|(c, _)| Some(*c)).collect();
-        let mut refined = self.run_steps(&inputs, options.iterations, options.first_step, &categories).into_iter().zip(&inputs);
+        let mut trajectories = self.run_steps(&inputs, options.iterations, options.first_step, &categories);
+        if options.iterations > 0 {
+            self.align_last(&mut trajectories, &clouds, &categories);
+        }
+        let mut refined = trajectories.into_iter().zip(&inputs);
         let priors = self.read_priors();
         prepared
             .into_iter()

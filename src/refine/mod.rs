@@ -6,6 +6,7 @@
 //! API CONTRACT (owned by the refiner work; replay, node, ICP and eval code against it):
 //! `Detection`, `RefineOptions`, `Refinement`, `RefineError`, `PoseRefiner`.
 
+pub mod align;
 pub mod chain;
 pub mod fit;
 pub mod gains;
