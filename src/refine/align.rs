@@ -7,19 +7,23 @@
 //! does read it, but it pulls the box onto the mean shape's surface, so its translation
 //! is worse than the network's. The alignment therefore keeps the network's translation
 //! and size and takes only the fitted rotation; how much of the fitted turn a category
-//! applies is a gain fitted on bags of training instances ([`crate::calibrate`]), 0 where
-//! the fit does not help (bottles, whose axis the fit tilts; cameras).
+//! applies is a share fitted on bags of training instances ([`crate::calibrate`]): most
+//! of it for cans, laptops and mugs, a fifth to a third for bottles and cameras, none for
+//! bowls. For the bodies of revolution only the tilt of the axis is applied: their points
+//! say nothing about a turn about it.
 //!
 //! The fit is a robust ICP of the observed points onto the prior at the network's size,
-//! in the object's frame, so the prior's k-d tree is built once: point-to-plane plus a
+//! in the object's frame, so the prior's k-d tree is built once (and matches mostly walk
+//! a neighbour graph of the prior from the last iteration's): point-to-plane plus a
 //! fading point-to-point term under a Geman-McClure kernel whose scale shrinks, six
 //! degrees of freedom (the translation must be free: held at the network's centre, the
 //! rotation absorbs the centre's error and a mug's turn is found half as often).
 
 use super::sampling;
-use crate::synth::surface;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use crate::synth::surface;
 use nalgebra::{Matrix3, Point3, Rotation3, SMatrix, SVector, Vector3};
+use std::ops::AddAssign;
 
 /// The alignment's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,21 +66,70 @@ impl Default for AlignConfig {
     }
 }
 
-/// A category prior prepared for the alignment: unit-box points and their normals.
+/// Neighbours per prior point in [`AlignPrior`]'s graph.
+const GRAPH_K: usize = 12;
+
+/// Every this many iterations the matches are exact (a k-d tree query); in between, each
+/// observed point's match walks the prior's neighbour graph from its last match, which
+/// costs a fraction of a query. A walk can stop short on a thin part it cannot reach
+/// (a mug's handle seen from its body): exact matches every 10th iteration cost the
+/// bench's mugs 2 points of 5°, every 5th none.
+const EXACT_EVERY: usize = 5;
+
+/// A category prior prepared for the alignment: unit-box points, their normals, and each
+/// point's nearest neighbours.
 #[derive(Debug, Clone)]
 pub struct AlignPrior {
     points: Vec<Vector3<f64>>,
     normals: Vec<Vector3<f64>>,
+    /// The [`GRAPH_K`] nearest other points of each point, in the unit box. Scaled to a
+    /// size they are no longer exactly the nearest, but still a surface's neighbours,
+    /// which is all a walk towards the nearest point needs.
+    graph: Vec<[u32; GRAPH_K]>,
 }
 
 impl AlignPrior {
-    /// Estimates the prior's normals (once per prior: a k-nearest-neighbour plane fit).
+    /// Estimates the prior's normals and neighbour graph (once per prior).
     pub fn new(points: &[Vector3<f32>]) -> AlignPrior {
         let s = surface::estimate(points);
-        AlignPrior {
-            points: points.iter().map(|p| p.cast()).collect(),
-            normals: s.normals.iter().map(|n| n.cast()).collect(),
+        let pts: Vec<Vector3<f64>> = points.iter().map(|p| p.cast()).collect();
+        let graph = pts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let mut by: Vec<(f64, u32)> =
+                    pts.iter().enumerate().filter(|(j, _)| *j != i).map(|(j, o)| ((o - p).norm_squared(), j as u32)).collect();
+                let k = GRAPH_K.min(by.len());
+                let mut out = [i as u32; GRAPH_K];
+                if k > 0 {
+                    by.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+                    for (slot, (_, j)) in out.iter_mut().zip(&by[..k]) {
+                        *slot = *j;
+                    }
+                }
+                out
+            })
+            .collect();
+        AlignPrior { points: pts, normals: s.normals.iter().map(|n| n.cast()).collect(), graph }
+    }
+}
+
+/// From prior point `j`, steps to the graph neighbour nearest `p` while one is nearer;
+/// returns the point reached and its squared distance.
+fn walk(model: &[Vector3<f64>], graph: &[[u32; GRAPH_K]], p: &Vector3<f64>, mut j: usize) -> (usize, f64) {
+    let mut d = (model[j] - p).norm_squared();
+    loop {
+        let mut best = (j, d);
+        for &n in &graph[j] {
+            let dn = (model[n as usize] - p).norm_squared();
+            if dn < best.1 {
+                best = (n as usize, dn);
+            }
         }
+        if best.0 == j {
+            return (j, d);
+        }
+        (j, d) = best;
     }
 }
 
@@ -118,6 +171,7 @@ pub fn aligned_rotation(
     if q.len() < 6 {
         return None;
     }
+    let mut matches = vec![0usize; q.len()];
     // (ra, ta) maps an observed point into the model's frame.
     let mut ra = Matrix3::identity();
     let mut ta = Vector3::zeros();
@@ -129,34 +183,58 @@ pub fn aligned_rotation(
         let k2 = kernel * kernel;
         let mut h = SMatrix::<f64, 6, 6>::zeros();
         let mut g = SVector::<f64, 6>::zeros();
-        for qi in &q {
+        // The point-to-plane terms' upper triangle, and the point-to-point terms' sums.
+        let mut upper = [0.0f64; 21];
+        let (mut sw, mut swp, mut swpp) = (0.0, Vector3::zeros(), Matrix3::zeros());
+        let exact = k % EXACT_EVERY == 0;
+        for (qi, m) in q.iter().zip(matches.iter_mut()) {
             let p = ra * qi + ta;
-            let nn = tree.query(&[p.x, p.y, p.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
-            let j = nn.item as usize;
+            let (j, d2) = if exact {
+                let nn = tree.query(&[p.x, p.y, p.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
+                (nn.item as usize, nn.distance)
+            } else {
+                walk(&model, &prior.graph, &p, *m)
+            };
+            *m = j;
             let e = p - model[j];
-            let w = k2 * k2 / ((k2 + nn.distance) * (k2 + nn.distance));
+            let w = k2 * k2 / ((k2 + d2) * (k2 + d2));
             // A residual along `dir` moves by ω·(p × dir) + v·dir under p → p + ω × p + v.
             let n = &normals[j];
             let pn = p.cross(n);
-            let jac = SVector::<f64, 6>::new(pn.x, pn.y, pn.z, n.x, n.y, n.z);
-            h += w * jac * jac.transpose();
-            g += (w * n.dot(&e)) * jac;
-            if pp > 0.0 {
-                // The three axis residuals at once: Σ_d (p × d)(p × d)ᵀ = |p|² I − p pᵀ,
-                // Σ_d (p × d) dᵀ = [p]×, Σ_d d dᵀ = I, Σ_d (d·e)(p × d) = p × e.
-                let wp = w * pp;
-                let rr = Matrix3::identity() * p.norm_squared() - p * p.transpose();
-                let rt = p.cross_matrix();
-                let mut block = SMatrix::<f64, 6, 6>::zeros();
-                block.fixed_view_mut::<3, 3>(0, 0).copy_from(&rr);
-                block.fixed_view_mut::<3, 3>(0, 3).copy_from(&rt);
-                block.fixed_view_mut::<3, 3>(3, 0).copy_from(&rt.transpose());
-                block.fixed_view_mut::<3, 3>(3, 3).copy_from(&Matrix3::identity());
-                h += wp * block;
-                let pe = p.cross(&e);
-                g += wp * SVector::<f64, 6>::new(pe.x, pe.y, pe.z, e.x, e.y, e.z);
+            let jac = [pn.x, pn.y, pn.z, n.x, n.y, n.z];
+            let r = w * n.dot(&e);
+            let mut t = 0;
+            for a in 0..6 {
+                g[a] += r * jac[a];
+                for b in a..6 {
+                    upper[t] += w * jac[a] * jac[b];
+                    t += 1;
+                }
+            }
+            // The three axis residuals, summed over the points at the end:
+            // Σ_d (p × d)(p × d)ᵀ = |p|² I − p pᵀ, Σ_d (p × d) dᵀ = [p]×, Σ_d d dᵀ = I,
+            // Σ_d (d·e)(p × d) = p × e.
+            let wp = w * pp;
+            sw += wp;
+            swp += wp * p;
+            swpp += wp * p * p.transpose();
+            let pe = p.cross(&e);
+            g += wp * SVector::<f64, 6>::new(pe.x, pe.y, pe.z, e.x, e.y, e.z);
+        }
+        let mut t = 0;
+        for a in 0..6 {
+            for b in a..6 {
+                h[(a, b)] = upper[t];
+                h[(b, a)] = upper[t];
+                t += 1;
             }
         }
+        let rr = Matrix3::identity() * swpp.trace() - swpp;
+        let rt = swp.cross_matrix();
+        h.fixed_view_mut::<3, 3>(0, 0).add_assign(&rr);
+        h.fixed_view_mut::<3, 3>(0, 3).add_assign(&rt);
+        h.fixed_view_mut::<3, 3>(3, 0).add_assign(&rt.transpose());
+        h.fixed_view_mut::<3, 3>(3, 3).add_assign(&(Matrix3::identity() * sw));
         for i in 0..6 {
             h[(i, i)] += cfg.damping * q.len() as f64;
         }

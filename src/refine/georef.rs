@@ -478,7 +478,11 @@ impl PoseRefiner for GeoRefRefiner {
             .collect();
         let categories: Vec<Option<Category>> = prepared.iter().filter_map(|p| p.as_ref().ok()).map(|(c, _)| Some(*c)).collect();
         let mut trajectories = self.run_steps(&inputs, options.iterations, options.first_step, &categories);
-        if options.iterations > 0 {
+        // Only a detection's refinement is aligned: a tracked step starts from a seed aligned
+        // at its detection and carried by the scene's motion, and aligning it again every
+        // frame lost 5°2cm in README's tracking buckets (6-15: 82.3 → 76.5 on
+        // bags/sequence.mcap).
+        if options.iterations > 0 && options.first_step == 1 {
             self.align_last(&mut trajectories, &clouds, &categories);
         }
         let mut refined = trajectories.into_iter().zip(&inputs);
