@@ -239,6 +239,10 @@ pub fn aligned_rotation(
             h[(i, i)] += cfg.damping * q.len() as f64;
         }
         let delta = -h.cholesky()?.solve(&g);
+        if !delta.iter().all(|d| d.is_finite()) {
+            // Huge or degenerate coordinates: no fit, rather than a k-d tree query at NaN.
+            return None;
+        }
         let turn = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner();
         ra = turn * ra;
         ta = turn * ta + Vector3::new(delta[3], delta[4], delta[5]);
@@ -311,6 +315,13 @@ mod tests {
         let same = vec![Point3::new(0.0, 0.0, 1.0f32); 300];
         if let Some(r) = aligned_rotation(&cfg, &prior, &same, &r, &t, &s) {
             assert!(r.iter().all(|v| v.is_finite()));
+        }
+        let huge = vec![Point3::new(1e30f32, -1e30, 1.0); 300];
+        let big = Vector3::repeat(1e31);
+        for (cloud, t, s) in [(&huge, Vector3::new(1e30, -1e30, 1.0), big), (&same, t, Vector3::repeat(f64::MAX / 4.0))] {
+            if let Some(r) = aligned_rotation(&cfg, &prior, cloud, &r, &t, &s) {
+                assert!(r.iter().all(|v| v.is_finite()), "extreme coordinates give a finite rotation or none");
+            }
         }
         let pts: Vec<Point3<f32>> = shape().iter().map(|p| Point3::from(p * 0.1 + Vector3::new(0.0, 0.0, 1.0))).collect();
         assert_eq!(aligned_rotation(&cfg, &prior, &pts, &r, &t, &Vector3::new(0.1, 0.0, 0.1)), None, "zero size");
