@@ -17,7 +17,7 @@ use crate::msgs::vision_msgs::Detection3DArray;
 pub const FUZZ_RECORD_LIMIT: usize = 16 << 20;
 
 /// The fuzz targets, by name (`fuzz/fuzz_targets/<name>.rs`, `fuzz/corpus/<name>/`).
-pub const TARGETS: [&str; 7] = ["mcap", "cdr", "pointcloud", "pickle", "ply", "params_yaml", "track"];
+pub const TARGETS: [&str; 8] = ["mcap", "cdr", "pointcloud", "pickle", "ply", "params_yaml", "track", "align"];
 
 /// Runs target `name` on `data`; `false` for an unknown name.
 pub fn run(name: &str, data: &[u8]) -> bool {
@@ -29,6 +29,7 @@ pub fn run(name: &str, data: &[u8]) -> bool {
         "ply" => ply(data),
         "params_yaml" => params_yaml(data),
         "track" => track(data),
+        "align" => align(data),
         _ => return false,
     }
     true
@@ -150,6 +151,43 @@ pub fn track(data: &[u8]) {
         for m in motions {
             assert!(m.rotation.iter().chain(m.translation.iter()).all(|v| v.is_finite()), "a motion that is not finite: {m:?}");
         }
+    }
+}
+
+/// Reads `data` as a category byte, nine little-endian f32 (rotation as roll, pitch, yaw;
+/// translation; size) and an object cloud (f32 x, y, z to the end, at most
+/// `TRACK_FUZZ_POINTS`), and runs the final alignment
+/// ([`crate::refine::align::aligned_rotation`]) from that estimate with the shipped
+/// prior: a rotation it returns must be finite and proper.
+pub fn align(data: &[u8]) {
+    use crate::geometry::Category;
+    use crate::refine::align::{aligned_rotation, AlignConfig, AlignPrior};
+    use nalgebra::{Point3, Rotation3, Vector3};
+    static PRIORS: std::sync::OnceLock<Vec<AlignPrior>> = std::sync::OnceLock::new();
+    let priors = PRIORS.get_or_init(|| {
+        let p = crate::priors::Priors::load_dir(&crate::priors::Priors::shipped_dir()).expect("the shipped priors");
+        Category::ALL.iter().map(|c| AlignPrior::new(p.get(*c).expect("a shipped prior"))).collect()
+    });
+    let Some((&c, rest)) = data.split_first() else { return };
+    if rest.len() < 36 {
+        return;
+    }
+    let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]) as f64;
+    let v: Vec<f64> = rest[..36].chunks_exact(4).map(f).collect();
+    let rotation = Rotation3::from_euler_angles(v[0], v[1], v[2]).into_inner();
+    if !rotation.iter().all(|x| x.is_finite()) {
+        return;
+    }
+    let cloud: Vec<Point3<f32>> = rest[36..]
+        .chunks_exact(12)
+        .take(TRACK_FUZZ_POINTS)
+        .map(|p| Point3::new(f(&p[0..4]) as f32, f(&p[4..8]) as f32, f(&p[8..12]) as f32))
+        .collect();
+    let prior = &priors[c as usize % priors.len()];
+    let (t, s) = (Vector3::new(v[3], v[4], v[5]), Vector3::new(v[6], v[7], v[8]));
+    if let Some(r) = aligned_rotation(&AlignConfig::default(), prior, &cloud, &rotation, &t, &s) {
+        assert!(r.iter().all(|x| x.is_finite()), "a rotation that is not finite: {r}");
+        assert!((r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6 && r.determinant() > 0.0, "not a rotation: {r}");
     }
 }
 

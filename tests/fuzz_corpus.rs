@@ -188,6 +188,19 @@ fn write_seeds() {
         }
     }
     seed("track", "frame", &track);
+    // The final alignment: the first object at its centroid, a mug's prior, 10 cm.
+    let n = pts.len().max(1) as f32;
+    let c = pts.iter().fold([0.0f32; 3], |a, p| [a[0] + p.x / n, a[1] + p.y / n, a[2] + p.z / n]);
+    let mut align = vec![5u8];
+    for v in [0.1f32, 0.2, 0.0, c[0], c[1], c[2], 0.1, 0.1, 0.1] {
+        align.extend_from_slice(&v.to_le_bytes());
+    }
+    for p in &pts {
+        for v in [p.x, p.y, p.z] {
+            align.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    seed("align", "object", &align);
     seed("pointcloud", "plain", &to_cdr(&clouds.clouds[0].cloud).unwrap());
     let layout = EncodeLayout {
         datatype: PointField::FLOAT64,
