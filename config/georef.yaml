@@ -6,7 +6,7 @@ georef_refiner:
   ros__parameters:
     iterations: 4              # 1..10, applies from the next frame
     model_path: config/models/georef.safetensors
-    step_gains: true           # the fitted step gains beside the model; false: the paper's loop
+    step_gains: true           # the fitted step gains and alignment shares beside the model; false: the paper's loop
     num_points: 128            # must match the network (compact: 128, paper: 512)
     max_batch: 16              # detections per network call
     queue_depth: 2             # paired frames waiting for the worker
