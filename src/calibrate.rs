@@ -1,4 +1,5 @@
-//! Fitting the refiner's step gains ([`crate::refine::gains`]) on bags with ground truth.
+//! Fitting the refiner's step gains ([`crate::refine::gains`]) on bags with ground truth,
+//! then each category's share of the final alignment's turn ([`fit_alignment`]).
 //!
 //! Step by step, for each category: run the refiner with the gains already fitted for the
 //! earlier steps, take every detection's estimate before the step and the network's full

@@ -1,5 +1,6 @@
 //! `georef calibrate --bag VAL.mcap --model M.safetensors`: fit the refiner's step gains
-//! (`refine::gains`) on bags with ground truth and write them beside the weights.
+//! and final-alignment shares (`refine::gains`) on bags with ground truth and write them
+//! beside the weights.
 
 use anyhow::{ensure, Context};
 use georef::atomic::refuse_overwriting;
