@@ -300,11 +300,12 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> AlignFi
             .collect()
     };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let mean_error = |share: f64| mean(&errors(share));
-    let mut best = (mean_error(0.0), 0.0);
+    let base = errors(0.0);
+    let unchanged = mean(&base);
+    let mut best = (unchanged, 0.0);
     for i in 1..=cfg.grid {
         let share = i as f64 / cfg.grid as f64;
-        let e = mean_error(share);
+        let e = mean(&errors(share));
         if e < best.0 - 1e-12 {
             best = (e, share);
         }
@@ -312,14 +313,13 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> AlignFi
     // The share is kept only if its improvement is more than twice its standard error
     // over these detections: a category whose points barely inform the fit must not
     // get a share from noise.
-    let base = errors(0.0);
     let gain: Vec<f64> = base.iter().zip(errors(best.1)).map(|(b, a)| b - a).collect();
     let m = mean(&gain);
     let sd = (gain.iter().map(|g| (g - m) * (g - m)).sum::<f64>() / (gain.len().max(2) - 1) as f64).sqrt();
     if m <= 2.0 * sd / (gain.len() as f64).sqrt() {
-        best = (mean(&base), 0.0);
+        best = (unchanged, 0.0);
     }
-    AlignFit { category, n: samples.len(), gain: best.1, unchanged: mean_error(0.0), fitted: best.0, full: mean_error(1.0) }
+    AlignFit { category, n: samples.len(), gain: best.1, unchanged, fitted: best.0, full: mean(&errors(1.0)) }
 }
 
 /// The three gains of one category at one step, each by a grid search.

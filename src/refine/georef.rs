@@ -134,24 +134,23 @@ impl GeoRefRefiner {
     /// points give no fit, keep the network's rotation.
     fn align_last(&self, trajectories: &mut [Result<SampledTrajectory, RefineError>], clouds: &[&[Point3<f32>]], categories: &[Option<Category>]) {
         let cfg = AlignConfig::default();
-        let category_of = |i: usize| categories.get(i).copied().flatten();
-        let jobs: Vec<(usize, f64, Arc<AlignPrior>)> = categories
+        let jobs: Vec<(usize, Category, f64, Arc<AlignPrior>)> = categories
             .iter()
             .enumerate()
             .filter_map(|(i, c)| {
                 let c = (*c)?;
                 let share = self.gains.align(c);
                 (share > 0.0 && trajectories[i].is_ok()).then_some(())?;
-                Some((i, share, self.align_prior(c)?))
+                Some((i, c, share, self.align_prior(c)?))
             })
             .collect();
         let turned: Vec<(usize, Option<nalgebra::Matrix3<f64>>)> = jobs
             .par_iter()
-            .map(|(i, share, prior)| {
+            .map(|(i, category, share, prior)| {
                 let Ok(traj) = &trajectories[*i] else { return (*i, None) };
                 let last = traj.poses.last().expect("a trajectory starts with its initial pose");
                 let mut fitted = aligned_rotation(&cfg, prior, clouds[*i], &last.rotation, &last.translation, &last.size);
-                if category_of(*i).is_some_and(Category::is_y_symmetric) {
+                if category.is_y_symmetric() {
                     // A body of revolution's points say nothing about its turn about
                     // the axis: keep only the turn that tilts the axis.
                     fitted = fitted.map(|r| {
@@ -160,9 +159,11 @@ impl GeoRefRefiner {
                         swing.into_inner() * last.rotation
                     });
                 }
+                // The share turns like a step's rotation gain (and `calibrate` fits it so).
+                let gain = Gain { rotation: *share, ..Gain::ONE };
                 let partial = fitted.map(|r| {
-                    let turn = Rotation3::from_matrix_unchecked(r * last.rotation.transpose());
-                    turn.powf(*share).into_inner() * last.rotation
+                    let delta = r * last.rotation.transpose();
+                    gain.apply(&last.rotation, &last.translation, &last.size, &delta, &last.translation, &last.size).0
                 });
                 (*i, partial)
             })
