@@ -1,6 +1,8 @@
 //! What the final alignment costs per detection (`refine::align`): the objects of the
 //! first frames of `bags/bench.mcap`, aligned from their ground-truth pose turned by 6°
-//! and moved by 1 cm (about where the network's last step leaves them).
+//! and moved by 1 cm (about where the network's last step leaves them). Each sample
+//! aligns eight objects. The fit at the network's size (no scale) is timed beside the
+//! default for the A/B of session 19.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use georef::calibrate::frames_with_truth;
@@ -14,9 +16,9 @@ fn bench(c: &mut Criterion) {
     let bag = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/bags/bench.mcap"));
     let (frames, _) = frames_with_truth(bag).expect("bags/bench.mcap");
     let priors = Priors::load_dir(&Priors::shipped_dir()).expect("the shipped priors");
-    let cfg = AlignConfig::default();
+    let configs = [("", AlignConfig::default()), (", fixed size", AlignConfig { estimate_scale: false, ..AlignConfig::default() })];
     let off = Rotation3::from_axis_angle(&Vector3::y_axis(), 6f64.to_radians()).into_inner();
-    for category in [Category::Mug, Category::Laptop] {
+    for category in [Category::Mug, Category::Laptop, Category::Bottle] {
         let prior = AlignPrior::new(priors.get(category).expect("a prior"));
         let objects: Vec<(Vec<Point3<f32>>, _)> = frames
             .iter()
@@ -25,14 +27,16 @@ fn bench(c: &mut Criterion) {
             .take(8)
             .map(|(d, t)| (d.points.clone(), t.estimate))
             .collect();
-        c.bench_function(&format!("align one {category}"), |b| {
-            b.iter(|| {
-                for (cloud, truth) in &objects {
-                    let t = truth.translation + Vector3::new(0.01, 0.0, 0.0);
-                    std::hint::black_box(aligned_rotation(&cfg, &prior, cloud, &(off * truth.rotation), &t, &truth.size));
-                }
-            })
-        });
+        for (label, cfg) in &configs {
+            c.bench_function(&format!("align 8 {category}s{label}"), |b| {
+                b.iter(|| {
+                    for (cloud, truth) in &objects {
+                        let t = truth.translation + Vector3::new(0.01, 0.0, 0.0);
+                        std::hint::black_box(aligned_rotation(cfg, &prior, cloud, &(off * truth.rotation), &t, &truth.size));
+                    }
+                })
+            });
+        }
     }
 }
 

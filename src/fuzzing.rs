@@ -185,7 +185,9 @@ pub fn align(data: &[u8]) {
         .collect();
     let prior = &priors[c as usize % priors.len()];
     let (t, s) = (Vector3::new(v[3], v[4], v[5]), Vector3::new(v[6], v[7], v[8]));
-    if let Some(r) = aligned_rotation(&AlignConfig::default(), prior, &cloud, &rotation, &t, &s) {
+    if let Some(a) = aligned_rotation(&AlignConfig::default(), prior, &cloud, &rotation, &t, &s) {
+        let r = a.rotation;
+        assert!([a.turn_deg, a.shift_m, a.inliers_before, a.inliers_after].iter().all(|x| x.is_finite()), "a statistic that is not finite: {a:?}");
         assert!(r.iter().all(|x| x.is_finite()), "a rotation that is not finite: {r}");
         assert!((r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6 && r.determinant() > 0.0, "not a rotation: {r}");
     }

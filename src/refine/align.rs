@@ -7,17 +7,19 @@
 //! does read it, but it pulls the box onto the mean shape's surface, so its translation
 //! is worse than the network's. The alignment therefore keeps the network's translation
 //! and size and takes only the fitted rotation; how much of the fitted turn a category
-//! applies is a share fitted on bags of training instances ([`crate::calibrate`]): most
-//! of it for cans, laptops and mugs, a fifth to a third for bottles and cameras, none for
-//! bowls. For the bodies of revolution only the tilt of the axis is applied: their points
+//! applies is a share fitted on bags of training instances ([`crate::calibrate`]): nearly
+//! all of it for cans and laptops, two thirds for mugs and cameras, a fifth for bottles,
+//! none for bowls. For the bodies of revolution only the tilt of the axis is applied: their points
 //! say nothing about a turn about it.
 //!
-//! The fit is a robust ICP of the observed points onto the prior at the network's size,
-//! in the object's frame, so the prior's k-d tree is built once (and matches mostly walk
-//! a neighbour graph of the prior from the last iteration's): point-to-plane plus a
-//! fading point-to-point term under a Geman-McClure kernel whose scale shrinks, six
-//! degrees of freedom (the translation must be free: held at the network's centre, the
-//! rotation absorbs the centre's error and a mug's turn is found half as often).
+//! The fit is a robust ICP of the observed points onto the prior, in the object's frame
+//! (matches are k-d tree queries every few iterations and in between walk a neighbour
+//! graph of the prior from the last match): point-to-plane plus a fading point-to-point
+//! term under a Geman-McClure kernel whose scale shrinks, over the rotation, the
+//! translation and a per-axis scale of the prior from the network's size. The translation
+//! must be free: held at the network's centre, the rotation absorbs the centre's error
+//! and a mug's turn is found half as often. So must the scale: an instance is not the
+//! mean shape, and held at one size the prior's walls sit off the points and tilt the fit.
 
 use super::sampling;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -31,7 +33,9 @@ pub struct AlignConfig {
     /// Observed points used (every k-th of the ball's). A mug's handle is a few percent
     /// of its points: with 256 instead of 512 the bench's mug 5° fell from 85 to 66 %.
     pub points: usize,
-    /// ICP iterations.
+    /// ICP iterations. 25 with the kernel shrinking by 0.92 fit the train bags as well as
+    /// 40 with 0.95 (mean truncated rotation error after the fitted shares, summed over
+    /// the categories: 21.6° both) at five eighths of the cost.
     pub iterations: usize,
     /// The first kernel scale, as a fraction of the size's norm.
     pub kernel_start: f64,
@@ -45,6 +49,15 @@ pub struct AlignConfig {
     pub point_to_point_final: f64,
     /// Levenberg-Marquardt damping, per point.
     pub damping: f64,
+    /// Fit a per-axis scale of the prior as well: an instance is not the mean shape, and
+    /// held at the network's size the prior's surfaces sit off the points and tilt the
+    /// fit. With the whole turn on the three bags of train instances, the share of
+    /// cameras within 5° rose from 5–13 % to 16–22 %, of mugs from 43–51 % to 50–53 %
+    /// (`examples/align_probe.rs`).
+    pub estimate_scale: bool,
+    /// Weight of the pull of the log-scale towards the network's size, per point and
+    /// relative to |s|² (the ICP baseline's).
+    pub scale_prior: f64,
     /// A fitted turn larger than this (degrees) is not used: it converged to another
     /// part of the shape, not to a correction of the network's estimate.
     pub max_turn_deg: f64,
@@ -54,13 +67,15 @@ impl Default for AlignConfig {
     fn default() -> Self {
         AlignConfig {
             points: 512,
-            iterations: 40,
+            iterations: 25,
             kernel_start: 0.3,
             kernel_min_m: 0.01,
-            kernel_decay: 0.95,
+            kernel_decay: 0.92,
             point_to_point: 1.0,
             point_to_point_final: 0.3,
             damping: 1e-6,
+            estimate_scale: true,
+            scale_prior: 0.001,
             max_turn_deg: 45.0,
         }
     }
@@ -75,6 +90,22 @@ const GRAPH_K: usize = 12;
 /// (a mug's handle seen from its body): exact matches every 10th iteration cost the
 /// bench's mugs 2 points of 5°, every 5th none.
 const EXACT_EVERY: usize = 5;
+
+/// A fitted alignment and how well each end explains the points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Alignment {
+    /// The fitted object rotation (object axes into the camera frame).
+    pub rotation: Matrix3<f64>,
+    /// The angle of the fitted turn (degrees).
+    pub turn_deg: f64,
+    /// How far the fit moved the centre (metres); the alignment does not apply it.
+    pub shift_m: f64,
+    /// Share of the points within [`AlignConfig::kernel_min_m`] of the prior at the
+    /// network's estimate.
+    pub inliers_before: f64,
+    /// The same share at the fitted pose.
+    pub inliers_after: f64,
+}
 
 /// A category prior prepared for the alignment: unit-box points, their normals, and each
 /// point's nearest neighbours.
@@ -133,6 +164,112 @@ fn walk(model: &[Vector3<f64>], graph: &[[u32; GRAPH_K]], p: &Vector3<f64>, mut 
     }
 }
 
+/// One iteration's fixed state: where the points are, what they match, and the weights.
+struct Pass<'a> {
+    ra: &'a Matrix3<f64>,
+    ta: &'a Vector3<f64>,
+    model: &'a [Vector3<f64>],
+    normals: &'a [Vector3<f64>],
+    tree: &'a ImmutableKdTree<f64, 3>,
+    exact: bool,
+    /// The kernel scale, squared.
+    k2: f64,
+    /// The point-to-point weight.
+    pp: f64,
+    /// The inlier distance, squared.
+    near2: f64,
+    dof: usize,
+    scale: bool,
+}
+
+/// One iteration's sums of the normal equations.
+struct Sums {
+    h: SMatrix<f64, 9, 9>,
+    g: SVector<f64, 9>,
+    /// The point-to-plane terms' upper triangle (row by row).
+    upper: [f64; 45],
+    /// The point-to-point terms' weights, weighted points and weighted outer products.
+    sw: f64,
+    swp: Vector3<f64>,
+    swpp: Matrix3<f64>,
+    /// Points within the inlier distance of their match.
+    near: usize,
+}
+
+impl Default for Sums {
+    fn default() -> Sums {
+        Sums {
+            h: SMatrix::zeros(),
+            g: SVector::zeros(),
+            upper: [0.0; 45],
+            sw: 0.0,
+            swp: Vector3::zeros(),
+            swpp: Matrix3::zeros(),
+            near: 0,
+        }
+    }
+}
+
+impl Pass<'_> {
+    /// Matches `q` (updating each point's last match in `matches`) and sums their terms.
+    fn sums(&self, prior: &AlignPrior, q: &[Vector3<f64>], matches: &mut [usize]) -> Sums {
+        let mut s = Sums::default();
+        for (qi, m) in q.iter().zip(matches.iter_mut()) {
+            let p = self.ra * qi + self.ta;
+            let (j, d2) = if self.exact {
+                let nn = self.tree.query(&[p.x, p.y, p.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
+                (nn.item as usize, nn.distance)
+            } else {
+                walk(self.model, &prior.graph, &p, *m)
+            };
+            *m = j;
+            s.near += usize::from(d2 < self.near2);
+            let mj = &self.model[j];
+            let e = p - mj;
+            let k2 = self.k2;
+            let w = k2 * k2 / ((k2 + d2) * (k2 + d2));
+            // A residual along `dir` moves by ω·(p × dir) + v·dir under p → p + ω × p + v,
+            // and by −dir_a·m_a under a change of axis a's log-scale.
+            let n = &self.normals[j];
+            let pn = p.cross(n);
+            let jac = [pn.x, pn.y, pn.z, n.x, n.y, n.z, -n.x * mj.x, -n.y * mj.y, -n.z * mj.z];
+            let r = w * n.dot(&e);
+            let mut t = 0;
+            for a in 0..self.dof {
+                s.g[a] += r * jac[a];
+                for b in a..self.dof {
+                    s.upper[t] += w * jac[a] * jac[b];
+                    t += 1;
+                }
+            }
+            // The three axis residuals, summed over the points at the end:
+            // Σ_d (p × d)(p × d)ᵀ = |p|² I − p pᵀ, Σ_d (p × d) dᵀ = [p]×, Σ_d d dᵀ = I,
+            // Σ_d (d·e)(p × d) = p × e.
+            let wp = w * self.pp;
+            s.sw += wp;
+            s.swp += wp * p;
+            s.swpp += wp * p * p.transpose();
+            let pe = p.cross(&e);
+            s.g.fixed_rows_mut::<6>(0).add_assign(&(wp * SVector::<f64, 6>::new(pe.x, pe.y, pe.z, e.x, e.y, e.z)));
+            if self.scale {
+                // Axis d's residual e_d alone depends on log-scale d, through −m_d.
+                for d in 0..3 {
+                    let axis = Vector3::ith(d, 1.0);
+                    let pd = p.cross(&axis);
+                    let c = -wp * mj[d];
+                    for i in 0..3 {
+                        s.h[(i, 6 + d)] += c * pd[i];
+                    }
+                    s.h[(3 + d, 6 + d)] += c;
+                    s.h[(6 + d, 6 + d)] += wp * mj[d] * mj[d];
+                    s.g[6 + d] += c * e[d];
+                }
+            }
+        }
+        s
+    }
+}
+
 /// The object rotation (object axes into the camera frame) at which the prior, scaled
 /// by `size` and centred where the fit puts it, best fits the object's cloud `cloud`
 /// (camera frame), starting from `rotation` and `translation`.
@@ -149,15 +286,10 @@ pub fn aligned_rotation(
     rotation: &Matrix3<f64>,
     translation: &Vector3<f64>,
     size: &Vector3<f64>,
-) -> Option<Matrix3<f64>> {
+) -> Option<Alignment> {
     if prior.points.len() < 3 || !size.iter().all(|s| s.is_finite() && *s > 0.0) {
         return None;
     }
-    let model: Vec<Vector3<f64>> = prior.points.iter().map(|p| p.component_mul(size)).collect();
-    let normals: Vec<Vector3<f64>> =
-        prior.normals.iter().map(|n| n.component_div(size).try_normalize(1e-12).unwrap_or_else(Vector3::z)).collect();
-    let coords: Vec<[f64; 3]> = model.iter().map(|m| [m.x, m.y, m.z]).collect();
-    let tree = ImmutableKdTree::new_from_slice(&coords).ok()?;
     // The ball's points in the object's frame at the network's estimate.
     let radius = (sampling::RADIUS_FACTOR * size.norm()).max(sampling::MIN_RADIUS_M);
     let inside: Vec<Vector3<f64>> = cloud
@@ -172,60 +304,49 @@ pub fn aligned_rotation(
         return None;
     }
     let mut matches = vec![0usize; q.len()];
-    // (ra, ta) maps an observed point into the model's frame.
+    // (ra, ta) maps an observed point into the model's frame; the model is the prior at
+    // `size` times exp(log_scale) per axis.
     let mut ra = Matrix3::identity();
     let mut ta = Vector3::zeros();
+    let mut log_scale = Vector3::<f64>::zeros();
+    let mut model: Vec<Vector3<f64>> = Vec::with_capacity(prior.points.len());
+    let mut normals: Vec<Vector3<f64>> = Vec::with_capacity(prior.points.len());
+    let mut tree = None;
+    let dof = if cfg.estimate_scale { 9 } else { 6 };
+    // The pull of the scale towards the network's size, relative to the data terms'
+    // curvature (points × |s|²), as the ICP baseline weighs it.
+    let scale_pull = cfg.scale_prior * q.len() as f64 * size.norm_squared();
     let mut kernel = (cfg.kernel_start * size.norm()).max(cfg.kernel_min_m);
     let last = cfg.iterations.max(2) as f64 - 1.0;
+    let near2 = cfg.kernel_min_m * cfg.kernel_min_m;
+    let (mut inliers_before, mut inliers_after) = (0usize, 0usize);
     for k in 0..cfg.iterations {
         let a = k as f64 / last;
         let pp = cfg.point_to_point * (1.0 - a) + cfg.point_to_point_final * a;
         let k2 = kernel * kernel;
-        let mut h = SMatrix::<f64, 6, 6>::zeros();
-        let mut g = SVector::<f64, 6>::zeros();
-        // The point-to-plane terms' upper triangle, and the point-to-point terms' sums.
-        let mut upper = [0.0f64; 21];
-        let (mut sw, mut swp, mut swpp) = (0.0, Vector3::zeros(), Matrix3::zeros());
         let exact = k % EXACT_EVERY == 0;
-        for (qi, m) in q.iter().zip(matches.iter_mut()) {
-            let p = ra * qi + ta;
-            let (j, d2) = if exact {
-                let nn = tree.query(&[p.x, p.y, p.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
-                (nn.item as usize, nn.distance)
-            } else {
-                walk(&model, &prior.graph, &p, *m)
-            };
-            *m = j;
-            let e = p - model[j];
-            let w = k2 * k2 / ((k2 + d2) * (k2 + d2));
-            // A residual along `dir` moves by ω·(p × dir) + v·dir under p → p + ω × p + v.
-            let n = &normals[j];
-            let pn = p.cross(n);
-            let jac = [pn.x, pn.y, pn.z, n.x, n.y, n.z];
-            let r = w * n.dot(&e);
-            let mut t = 0;
-            for a in 0..6 {
-                g[a] += r * jac[a];
-                for b in a..6 {
-                    upper[t] += w * jac[a] * jac[b];
-                    t += 1;
-                }
-            }
-            // The three axis residuals, summed over the points at the end:
-            // Σ_d (p × d)(p × d)ᵀ = |p|² I − p pᵀ, Σ_d (p × d) dᵀ = [p]×, Σ_d d dᵀ = I,
-            // Σ_d (d·e)(p × d) = p × e.
-            let wp = w * pp;
-            sw += wp;
-            swp += wp * p;
-            swpp += wp * p * p.transpose();
-            let pe = p.cross(&e);
-            g += wp * SVector::<f64, 6>::new(pe.x, pe.y, pe.z, e.x, e.y, e.z);
+        if k == 0 || (cfg.estimate_scale && exact) {
+            let scaled = size.component_mul(&log_scale.map(f64::exp));
+            model.clear();
+            model.extend(prior.points.iter().map(|p| p.component_mul(&scaled)));
+            normals.clear();
+            normals.extend(prior.normals.iter().map(|n| n.component_div(&scaled).try_normalize(1e-12).unwrap_or_else(Vector3::z)));
+            let coords: Vec<[f64; 3]> = model.iter().map(|m| [m.x, m.y, m.z]).collect();
+            tree = Some(ImmutableKdTree::new_from_slice(&coords).ok()?);
+        }
+        let tree = tree.as_ref()?;
+        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, dof, scale: cfg.estimate_scale };
+        let Sums { mut h, mut g, upper, sw, swp, swpp, near } = at.sums(prior, &q, &mut matches);
+        if k == 0 {
+            inliers_before = near;
+        }
+        if k + 1 == cfg.iterations {
+            inliers_after = near;
         }
         let mut t = 0;
-        for a in 0..6 {
-            for b in a..6 {
-                h[(a, b)] = upper[t];
-                h[(b, a)] = upper[t];
+        for a in 0..dof {
+            for b in a..dof {
+                h[(a, b)] += upper[t];
                 t += 1;
             }
         }
@@ -233,12 +354,23 @@ pub fn aligned_rotation(
         let rt = swp.cross_matrix();
         h.fixed_view_mut::<3, 3>(0, 0).add_assign(&rr);
         h.fixed_view_mut::<3, 3>(0, 3).add_assign(&rt);
-        h.fixed_view_mut::<3, 3>(3, 0).add_assign(&rt.transpose());
         h.fixed_view_mut::<3, 3>(3, 3).add_assign(&(Matrix3::identity() * sw));
-        for i in 0..6 {
-            h[(i, i)] += cfg.damping * q.len() as f64;
+        for a in 0..dof {
+            h[(a, a)] += cfg.damping * q.len() as f64;
+            for b in a + 1..dof {
+                h[(b, a)] = h[(a, b)];
+            }
         }
-        let delta = -h.cholesky()?.solve(&g);
+        let delta: SVector<f64, 9> = if cfg.estimate_scale {
+            for d in 0..3 {
+                h[(6 + d, 6 + d)] += scale_pull;
+                g[6 + d] += scale_pull * log_scale[d];
+            }
+            -h.cholesky()?.solve(&g)
+        } else {
+            let d6 = -h.fixed_view::<6, 6>(0, 0).into_owned().cholesky()?.solve(&g.fixed_rows::<6>(0).into_owned());
+            SVector::<f64, 9>::from_iterator(d6.iter().copied().chain([0.0; 3]))
+        };
         if !delta.iter().all(|d| d.is_finite()) {
             // Huge or degenerate coordinates: no fit, rather than a k-d tree query at NaN.
             return None;
@@ -246,12 +378,27 @@ pub fn aligned_rotation(
         let turn = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner();
         ra = turn * ra;
         ta = turn * ta + Vector3::new(delta[3], delta[4], delta[5]);
+        log_scale += Vector3::new(delta[6], delta[7], delta[8]);
+        if cfg.estimate_scale {
+            // The walk (and the next rebuild of the tree) needs the model at the new scale.
+            let scaled = size.component_mul(&log_scale.map(f64::exp));
+            for (m, p) in model.iter_mut().zip(&prior.points) {
+                *m = p.component_mul(&scaled);
+            }
+        }
         kernel = (kernel * cfg.kernel_decay).max(cfg.kernel_min_m);
     }
     // o = R q + t and model ≈ ra q + ta, so the model's axes are R raᵀ in the camera frame.
     let out = rotation * ra.transpose();
     let angle = Rotation3::from_matrix_unchecked(ra).angle().to_degrees();
-    (out.iter().all(|v| v.is_finite()) && angle <= cfg.max_turn_deg).then_some(out)
+    let n = q.len() as f64;
+    (out.iter().all(|v| v.is_finite()) && angle <= cfg.max_turn_deg).then_some(Alignment {
+        rotation: out,
+        turn_deg: angle,
+        shift_m: ta.norm(),
+        inliers_before: inliers_before as f64 / n,
+        inliers_after: inliers_after as f64 / n,
+    })
 }
 
 #[cfg(test)]
@@ -297,9 +444,36 @@ mod tests {
         // The estimate: 9° off about the axis, its centre 5 mm off.
         let start = turn(Vector3::y(), 9.0) * truth;
         let r = aligned_rotation(&AlignConfig::default(), &prior, &observed, &start, &(t + Vector3::new(0.005, 0.0, 0.0)), &size)
-            .expect("a fit");
+            .expect("a fit")
+            .rotation;
         let err = Rotation3::from_matrix_unchecked(r.transpose() * truth).angle().to_degrees();
         assert!(err < 1.5, "{err}° from the truth (started 9° off)");
+    }
+
+    #[test]
+    fn an_instance_of_another_size_than_the_estimate_is_still_turned_right() {
+        let unit = shape();
+        let prior = AlignPrior::new(&unit);
+        let size = Vector3::new(0.12, 0.1, 0.12);
+        // The object is 25 % taller and 15 % slimmer than the network's size says.
+        let true_size = size.component_mul(&Vector3::new(0.85, 1.25, 0.85));
+        let truth = turn(Vector3::new(0.3, 1.0, -0.2), 40.0);
+        let t = Vector3::new(-0.04, 0.03, 0.7);
+        let observed: Vec<Point3<f32>> = unit
+            .iter()
+            .map(|p| truth * p.cast::<f64>().component_mul(&true_size) + t)
+            .filter(|o| o.z < t.z + 0.01)
+            .map(|o| Point3::from(o.cast()))
+            .collect();
+        let start = turn(Vector3::new(0.1, 1.0, 0.0), 10.0) * truth;
+        let error = |cfg: &AlignConfig| {
+            let r = aligned_rotation(cfg, &prior, &observed, &start, &t, &size).expect("a fit").rotation;
+            Rotation3::from_matrix_unchecked(r.transpose() * truth).angle().to_degrees()
+        };
+        let scaled = error(&AlignConfig::default());
+        let rigid = error(&AlignConfig { estimate_scale: false, ..AlignConfig::default() });
+        assert!(scaled < 3.0, "{scaled}° from the truth with the scale fitted (started 10° off)");
+        assert!(rigid > 2.0 * scaled, "held at the wrong size the fit is {rigid}° off, fitting the scale {scaled}°");
     }
 
     #[test]
@@ -307,23 +481,23 @@ mod tests {
         let prior = AlignPrior::new(&shape());
         let cfg = AlignConfig::default();
         let (r, t, s) = (Matrix3::identity(), Vector3::new(0.0, 0.0, 1.0), Vector3::repeat(0.1));
-        assert_eq!(aligned_rotation(&cfg, &prior, &[], &r, &t, &s), None);
+        assert!(aligned_rotation(&cfg, &prior, &[], &r, &t, &s).is_none());
         let nan = vec![Point3::new(f32::NAN, 0.0, 1.0); 300];
-        assert_eq!(aligned_rotation(&cfg, &prior, &nan, &r, &t, &s), None);
+        assert!(aligned_rotation(&cfg, &prior, &nan, &r, &t, &s).is_none());
         let far = vec![Point3::new(0.0, 0.0, 3.0f32); 300];
-        assert_eq!(aligned_rotation(&cfg, &prior, &far, &r, &t, &s), None, "no point in the ball");
+        assert!(aligned_rotation(&cfg, &prior, &far, &r, &t, &s).is_none(), "no point in the ball");
         let same = vec![Point3::new(0.0, 0.0, 1.0f32); 300];
-        if let Some(r) = aligned_rotation(&cfg, &prior, &same, &r, &t, &s) {
+        if let Some(Alignment { rotation: r, .. }) = aligned_rotation(&cfg, &prior, &same, &r, &t, &s) {
             assert!(r.iter().all(|v| v.is_finite()));
         }
         let huge = vec![Point3::new(1e30f32, -1e30, 1.0); 300];
         let big = Vector3::repeat(1e31);
         for (cloud, t, s) in [(&huge, Vector3::new(1e30, -1e30, 1.0), big), (&same, t, Vector3::repeat(f64::MAX / 4.0))] {
-            if let Some(r) = aligned_rotation(&cfg, &prior, cloud, &r, &t, &s) {
+            if let Some(Alignment { rotation: r, .. }) = aligned_rotation(&cfg, &prior, cloud, &r, &t, &s) {
                 assert!(r.iter().all(|v| v.is_finite()), "extreme coordinates give a finite rotation or none");
             }
         }
         let pts: Vec<Point3<f32>> = shape().iter().map(|p| Point3::from(p * 0.1 + Vector3::new(0.0, 0.0, 1.0))).collect();
-        assert_eq!(aligned_rotation(&cfg, &prior, &pts, &r, &t, &Vector3::new(0.1, 0.0, 0.1)), None, "zero size");
+        assert!(aligned_rotation(&cfg, &prior, &pts, &r, &t, &Vector3::new(0.1, 0.0, 0.1)).is_none(), "zero size");
     }
 }

@@ -149,7 +149,7 @@ impl GeoRefRefiner {
             .map(|(i, category, share, prior)| {
                 let Ok(traj) = &trajectories[*i] else { return (*i, None) };
                 let last = traj.poses.last().expect("a trajectory starts with its initial pose");
-                let mut fitted = aligned_rotation(&cfg, prior, clouds[*i], &last.rotation, &last.translation, &last.size);
+                let mut fitted = aligned_rotation(&cfg, prior, clouds[*i], &last.rotation, &last.translation, &last.size).map(|a| a.rotation);
                 if category.is_y_symmetric() {
                     // A body of revolution's points say nothing about its turn about
                     // the axis: keep only the turn that tilts the axis.
