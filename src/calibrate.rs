@@ -112,11 +112,26 @@ pub struct FitConfig {
     pub grid: usize,
     /// A category needs at least this many detections to get gains of its own.
     pub min_detections: usize,
+    /// The smallest mean improvement (degrees, of the truncated rotation error) that
+    /// earns a category an alignment share. Below it the alignment only trades the
+    /// network's frame for the prior's, and how far an instance's frame lies from where
+    /// it fits the prior best differs from instance to instance by more than that (bottles:
+    /// 2.5–4.1° for the train instances, 2.0–9.1° for the test ones;
+    /// `examples/prior_alignment.rs`), so the gain does not carry to other instances.
+    pub min_align_gain_deg: f64,
 }
 
 impl Default for FitConfig {
     fn default() -> Self {
-        FitConfig { steps: 4, translation_cap_cm: 5.0, rotation_cap_deg: 20.0, size_cap: 0.5, grid: 50, min_detections: 30 }
+        FitConfig {
+            steps: 4,
+            translation_cap_cm: 5.0,
+            rotation_cap_deg: 20.0,
+            size_cap: 0.5,
+            grid: 50,
+            min_detections: 30,
+            min_align_gain_deg: 0.5,
+        }
     }
 }
 
@@ -311,12 +326,12 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> AlignFi
         }
     }
     // The share is kept only if its improvement is more than twice its standard error
-    // over these detections: a category whose points barely inform the fit must not
-    // get a share from noise.
+    // over these detections (a category whose points barely inform the fit must not
+    // get a share from noise) and at least `min_align_gain_deg`.
     let gain: Vec<f64> = base.iter().zip(errors(best.1)).map(|(b, a)| b - a).collect();
     let m = mean(&gain);
     let sd = (gain.iter().map(|g| (g - m) * (g - m)).sum::<f64>() / (gain.len().max(2) - 1) as f64).sqrt();
-    if m <= 2.0 * sd / (gain.len() as f64).sqrt() {
+    if m <= 2.0 * sd / (gain.len() as f64).sqrt() || m < cfg.min_align_gain_deg {
         best = (unchanged, 0.0);
     }
     AlignFit { category, n: samples.len(), gain: best.1, unchanged, fitted: best.0, full: mean(&errors(1.0)) }
@@ -437,5 +452,19 @@ mod tests {
         let fit = fit_share(Category::Bowl, &noise, &FitConfig::default());
         assert_eq!(fit.gain, 0.0, "{fit:?}");
         assert_eq!(fit.fitted, fit.unchanged, "{fit:?}");
+        // Every detection gains 0.3°: consistent, but too small to carry to other
+        // instances; the same gain at 0.8° earns a share.
+        let small = |by: f64| -> Vec<Sample> {
+            (0..40)
+                .map(|i| Sample {
+                    before: pose(2.0 + 0.01 * i as f64, 0.0, 0.1),
+                    after: pose(2.0 + 0.01 * i as f64 - by, 0.0, 0.1),
+                    truth: pose(0.0, 0.0, 0.1),
+                    y_symmetric: false,
+                })
+                .collect()
+        };
+        assert_eq!(fit_share(Category::Bottle, &small(0.3), &FitConfig::default()).gain, 0.0);
+        assert_eq!(fit_share(Category::Bottle, &small(0.8), &FitConfig::default()).gain, 1.0);
     }
 }

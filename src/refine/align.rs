@@ -8,8 +8,8 @@
 //! is worse than the network's. The alignment therefore keeps the network's translation
 //! and size and takes only the fitted rotation; how much of the fitted turn a category
 //! applies is a share fitted on bags of training instances ([`crate::calibrate`]): nearly
-//! all of it for cans and laptops, two thirds for mugs and cameras, a fifth for bottles,
-//! none for bowls. For the bodies of revolution only the tilt of the axis is applied: their points
+//! all of it for cans and laptops, three quarters for mugs, seven tenths for cameras,
+//! none for bottles and bowls. For the bodies of revolution only the tilt of the axis is applied: their points
 //! say nothing about a turn about it.
 //!
 //! The fit is a robust ICP of the observed points onto the prior, in the object's frame
