@@ -158,7 +158,7 @@ pub fn track(data: &[u8]) {
 /// translation; size) and an object cloud (f32 x, y, z to the end, at most
 /// `TRACK_FUZZ_POINTS`), and runs the final alignment
 /// ([`crate::refine::align::aligned_rotation`]) from that estimate with the shipped
-/// prior: a rotation it returns must be finite and proper.
+/// prior: a rotation it returns must be finite and proper, and its statistics finite.
 pub fn align(data: &[u8]) {
     use crate::geometry::Category;
     use crate::refine::align::{aligned_rotation, AlignConfig, AlignPrior};
