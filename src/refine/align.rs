@@ -9,8 +9,8 @@
 //! and size and takes only the fitted rotation; how much of the fitted turn a category
 //! applies is a share fitted on bags of training instances ([`crate::calibrate`]): nearly
 //! all of it for cans and laptops, three quarters for mugs, seven tenths for cameras,
-//! none for bottles and bowls. For the bodies of revolution only the tilt of the axis is applied: their points
-//! say nothing about a turn about it.
+//! none for bottles and bowls. For the bodies of revolution only the tilt of the axis is
+//! applied: their points say nothing about a turn about it.
 //!
 //! The fit is a robust ICP of the observed points onto the prior, in the object's frame
 //! (matches are k-d tree queries every few iterations and in between walk a neighbour
@@ -103,7 +103,7 @@ pub struct Alignment {
     /// Share of the points within [`AlignConfig::kernel_min_m`] of the prior at the
     /// network's estimate.
     pub inliers_before: f64,
-    /// The same share at the fitted pose.
+    /// The same share at the last iteration's matches.
     pub inliers_after: f64,
 }
 
