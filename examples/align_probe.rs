@@ -1,7 +1,10 @@
 //! What the final alignment ([`georef::refine::align`]) does to each detection of a bag
 //! with ground truth: the network's last rotation error, the error with the whole fitted
 //! turn, the fit's own statistics, and the ICP baseline's error, one line per detection
-//! (tab-separated) for the analysis in docs/training.md, "Session 19".
+//! (tab-separated) for the analysis in docs/training.md, "Session 19". `SCALE_PRIOR=w` (or
+//! `none`: the fit at the network's size), `ITERATIONS=n` and `DECAY=f` change the fit's
+//! settings; `ICP_VARIANTS=1` adds the ICP baseline started from the network's estimate,
+//! without its visibility z-buffer and without its scale.
 //!
 //! ```sh
 //! cargo run --release --example align_probe -- runs/val-train-default.mcap > /tmp/probe.tsv
