@@ -16,8 +16,7 @@ use georef::eval::rotation_error_deg;
 use georef::geometry::Category;
 use georef::icp::{IcpConfig, IcpRefiner};
 use georef::priors::Priors;
-use georef::refine::gains::Gain;
-use georef::refine::align::{aligned_rotation, AlignConfig, AlignPrior};
+use georef::refine::align::{aligned_rotation, applied_rotation, AlignConfig, AlignPrior};
 use georef::refine::{load_network, GeoRefRefiner, PoseRefiner, RefineOptions};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -79,24 +78,10 @@ fn main() -> anyhow::Result<()> {
             let last = net.trajectory.last().context("a trajectory")?;
             let err = |r: &nalgebra::Matrix3<f64>| rotation_error_deg(r, &truth.rotation, sym);
             let a = aligned_rotation(&cfg, &aligns[&c], &det.points, &last.rotation, &last.translation, &last.size);
-            // The turn as the refiner applies it: only the axis's swing for a body of
-            // revolution; its error at shares 0.1, 0.2, …, 1.
-            let turned = a.map(|a| {
-                if c.is_y_symmetric() {
-                    let swing = nalgebra::Rotation3::rotation_between(&(last.rotation * nalgebra::Vector3::y()), &(a.rotation * nalgebra::Vector3::y()))
-                        .unwrap_or_else(nalgebra::Rotation3::identity);
-                    swing.into_inner() * last.rotation
-                } else {
-                    a.rotation
-                }
-            });
+            // The error at shares 0.1, 0.2, …, 1 of the turn as the refiner applies it.
             let shares: Vec<String> = (1..=10)
                 .map(|k| {
-                    let g = Gain { rotation: k as f64 / 10.0, ..Gain::ONE };
-                    turned.map_or("nan".into(), |r| {
-                        let delta = r * last.rotation.transpose();
-                        format!("{:.3}", err(&g.apply(&last.rotation, &last.translation, &last.size, &delta, &last.translation, &last.size).0))
-                    })
+                    a.map_or("nan".into(), |a| format!("{:.3}", err(&applied_rotation(c, &last.rotation, &a.rotation, k as f64 / 10.0))))
                 })
                 .collect();
             let icp_last = icp.trajectory.last().context("a trajectory")?;

@@ -21,6 +21,7 @@ use crate::geometry::{Camera, Category, PoseEstimate};
 use crate::msgs::georef_msgs::ObjectCloudArray;
 use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
+use crate::refine::align::applied_rotation;
 use crate::refine::gains::{Gain, StepGains};
 use crate::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
 use std::collections::{BTreeMap, HashMap};
@@ -304,12 +305,10 @@ pub fn fit_alignment(
 fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> AlignFit {
     // Each detection's truncated rotation error with `share` of its turn.
     let errors = |share: f64| -> Vec<f64> {
-        let g = Gain { rotation: share, ..Gain::ONE };
         samples
             .iter()
             .map(|s| {
-                let delta = s.after.rotation * s.before.rotation.transpose();
-                let (r, _, _) = g.apply(&s.before.rotation, &s.before.translation, &s.before.size, &delta, &s.before.translation, &s.before.size);
+                let r = applied_rotation(category, &s.before.rotation, &s.after.rotation, share);
                 rotation_error_deg(&r, &s.truth.rotation, s.y_symmetric).min(cfg.rotation_cap_deg)
             })
             .collect()

@@ -21,7 +21,9 @@
 //! and a mug's turn is found half as often. So must the scale: an instance is not the
 //! mean shape, and held at one size the prior's walls sit off the points and tilt the fit.
 
+use super::gains::Gain;
 use super::sampling;
+use crate::geometry::Category;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::synth::surface;
 use nalgebra::{Matrix3, Point3, Rotation3, SMatrix, SVector, Vector3};
@@ -162,6 +164,22 @@ fn walk(model: &[Vector3<f64>], graph: &[[u32; GRAPH_K]], p: &Vector3<f64>, mut 
         }
         (j, d) = best;
     }
+}
+
+/// The rotation the refiner applies after the fit: `share` of the turn from `rotation`
+/// (the network's last) to `fitted`, turned like a step's rotation gain (which is how
+/// [`crate::calibrate`] fits the share). A body of revolution's points say nothing about
+/// its turn about the axis, so for those categories only the turn that tilts the axis
+/// counts.
+pub fn applied_rotation(category: Category, rotation: &Matrix3<f64>, fitted: &Matrix3<f64>, share: f64) -> Matrix3<f64> {
+    let target = if category.is_y_symmetric() {
+        let swing = Rotation3::rotation_between(&(rotation * Vector3::y()), &(fitted * Vector3::y())).unwrap_or_else(Rotation3::identity);
+        swing.into_inner() * rotation
+    } else {
+        *fitted
+    };
+    let (t, s) = (Vector3::zeros(), Vector3::repeat(1.0));
+    Gain { rotation: share, ..Gain::ONE }.apply(rotation, &t, &s, &(target * rotation.transpose()), &t, &s).0
 }
 
 /// One iteration's fixed state: where the points are, what they match, and the weights.
@@ -309,7 +327,8 @@ pub fn aligned_rotation(
     let mut ra = Matrix3::identity();
     let mut ta = Vector3::zeros();
     let mut log_scale = Vector3::<f64>::zeros();
-    let mut model: Vec<Vector3<f64>> = Vec::with_capacity(prior.points.len());
+    // The prior at the current scale: set here, and after each step when the scale is fitted.
+    let mut model: Vec<Vector3<f64>> = prior.points.iter().map(|p| p.component_mul(size)).collect();
     let mut normals: Vec<Vector3<f64>> = Vec::with_capacity(prior.points.len());
     let mut tree = None;
     let dof = if cfg.estimate_scale { 9 } else { 6 };
@@ -327,8 +346,6 @@ pub fn aligned_rotation(
         let exact = k % EXACT_EVERY == 0;
         if k == 0 || (cfg.estimate_scale && exact) {
             let scaled = size.component_mul(&log_scale.map(f64::exp));
-            model.clear();
-            model.extend(prior.points.iter().map(|p| p.component_mul(&scaled)));
             normals.clear();
             normals.extend(prior.normals.iter().map(|n| n.component_div(&scaled).try_normalize(1e-12).unwrap_or_else(Vector3::z)));
             let coords: Vec<[f64; 3]> = model.iter().map(|m| [m.x, m.y, m.z]).collect();
@@ -380,7 +397,7 @@ pub fn aligned_rotation(
         ta = turn * ta + Vector3::new(delta[3], delta[4], delta[5]);
         log_scale += Vector3::new(delta[6], delta[7], delta[8]);
         if cfg.estimate_scale {
-            // The walk (and the next rebuild of the tree) needs the model at the new scale.
+            // The walk and the next rebuild of the tree need the model at the new scale.
             let scaled = size.component_mul(&log_scale.map(f64::exp));
             for (m, p) in model.iter_mut().zip(&prior.points) {
                 *m = p.component_mul(&scaled);
@@ -423,6 +440,16 @@ mod tests {
         pts
     }
 
+    /// The observed points of `unit` scaled by `size` and placed at (`rotation`, `t`): its
+    /// camera-facing half.
+    fn front_half(unit: &[Vector3<f32>], rotation: &Matrix3<f64>, size: &Vector3<f64>, t: &Vector3<f64>) -> Vec<Point3<f32>> {
+        unit.iter()
+            .map(|p| rotation * p.cast::<f64>().component_mul(size) + t)
+            .filter(|o| o.z < t.z + 0.01)
+            .map(|o| Point3::from(o.cast()))
+            .collect()
+    }
+
     fn turn(axis: Vector3<f64>, deg: f64) -> Matrix3<f64> {
         Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), deg.to_radians()).into_inner()
     }
@@ -434,13 +461,7 @@ mod tests {
         let size = Vector3::new(0.12, 0.1, 0.12);
         let truth = turn(Vector3::new(0.2, 1.0, 0.1), 30.0);
         let t = Vector3::new(0.05, -0.02, 0.8);
-        // The observed points: the object at the truth, its camera-facing half.
-        let observed: Vec<Point3<f32>> = unit
-            .iter()
-            .map(|p| truth * p.cast::<f64>().component_mul(&size) + t)
-            .filter(|o| o.z < t.z + 0.01)
-            .map(|o| Point3::from(o.cast()))
-            .collect();
+        let observed = front_half(&unit, &truth, &size, &t);
         // The estimate: 9° off about the axis, its centre 5 mm off.
         let start = turn(Vector3::y(), 9.0) * truth;
         let r = aligned_rotation(&AlignConfig::default(), &prior, &observed, &start, &(t + Vector3::new(0.005, 0.0, 0.0)), &size)
@@ -459,12 +480,7 @@ mod tests {
         let true_size = size.component_mul(&Vector3::new(0.85, 1.25, 0.85));
         let truth = turn(Vector3::new(0.3, 1.0, -0.2), 40.0);
         let t = Vector3::new(-0.04, 0.03, 0.7);
-        let observed: Vec<Point3<f32>> = unit
-            .iter()
-            .map(|p| truth * p.cast::<f64>().component_mul(&true_size) + t)
-            .filter(|o| o.z < t.z + 0.01)
-            .map(|o| Point3::from(o.cast()))
-            .collect();
+        let observed = front_half(&unit, &truth, &true_size, &t);
         let start = turn(Vector3::new(0.1, 1.0, 0.0), 10.0) * truth;
         let error = |cfg: &AlignConfig| {
             let r = aligned_rotation(cfg, &prior, &observed, &start, &t, &size).expect("a fit").rotation;

@@ -1,6 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
-use super::align::{aligned_rotation, AlignConfig, AlignPrior};
+use super::align::{aligned_rotation, applied_rotation, AlignConfig, AlignPrior};
 use super::fit::fit;
 use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
@@ -11,7 +11,7 @@ use crate::model::{Config, DenseFeatures, GeoRef, HeadOutputs};
 use crate::priors::{PriorError, Priors};
 use crate::status::StatusCode;
 use candle_core::{DType, Device, Tensor};
-use nalgebra::{Point3, Rotation3, Vector3};
+use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -149,22 +149,8 @@ impl GeoRefRefiner {
             .map(|(i, category, share, prior)| {
                 let Ok(traj) = &trajectories[*i] else { return (*i, None) };
                 let last = traj.poses.last().expect("a trajectory starts with its initial pose");
-                let mut fitted = aligned_rotation(&cfg, prior, clouds[*i], &last.rotation, &last.translation, &last.size).map(|a| a.rotation);
-                if category.is_y_symmetric() {
-                    // A body of revolution's points say nothing about its turn about
-                    // the axis: keep only the turn that tilts the axis.
-                    fitted = fitted.map(|r| {
-                        let swing = Rotation3::rotation_between(&(last.rotation * Vector3::y()), &(r * Vector3::y()))
-                            .unwrap_or_else(Rotation3::identity);
-                        swing.into_inner() * last.rotation
-                    });
-                }
-                // The share turns like a step's rotation gain (and `calibrate` fits it so).
-                let gain = Gain { rotation: *share, ..Gain::ONE };
-                let partial = fitted.map(|r| {
-                    let delta = r * last.rotation.transpose();
-                    gain.apply(&last.rotation, &last.translation, &last.size, &delta, &last.translation, &last.size).0
-                });
+                let partial = aligned_rotation(&cfg, prior, clouds[*i], &last.rotation, &last.translation, &last.size)
+                    .map(|a| applied_rotation(*category, &last.rotation, &a.rotation, *share));
                 (*i, partial)
             })
             .collect();
