@@ -20,6 +20,7 @@ georef_refiner:
     track_max_age_ms: 500      # a track older than this is lost (TRACK_LOST)
     track_min_fit: 0.25        # fit inlier fraction under this ends a track (TRACK_LOST)
     track_iterations: 1        # refinement steps of a cloud seeded from its track
+    shapes_dir: config/priors/shapes   # instance shapes the final alignment also fits (camera, laptop)
     priors:
       bottle: config/priors/bottle.ply
       bowl: config/priors/bowl.ply

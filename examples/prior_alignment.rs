@@ -3,14 +3,16 @@
 //! (nearest neighbours both ways, from the identity) onto the prior. A large offset with
 //! an unchanged Chamfer distance means the shape does not pin the frame down: the
 //! rotation the network has to learn is not the one that matches the prior best
-//! (docs/training.md, "Session 6").
+//! (docs/training.md, "Session 6"). A second table turns each test instance onto each
+//! train instance of its category the same way: how far the frames of the instance shapes
+//! the final alignment may fit lie from a new instance's (docs/training.md, "Session 20").
 //!
 //! ```sh
 //! cargo run --release --example prior_alignment
 //! ```
 
 use georef::priors::Priors;
-use georef::synth::ModelLibrary;
+use georef::synth::{ModelLibrary, Split};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// Scales a point set to the unit box per axis (2·max|p| = 1 on every axis).
@@ -77,6 +79,17 @@ fn main() -> anyhow::Result<()> {
             chamfer(&inst, &prior, &Matrix3::identity()),
             chamfer(&inst, &prior, &r)
         );
+    }
+    println!();
+    println!("{:<24} {:<24} {:>9} {:>16} {:>15}", "test instance", "train instance", "offset °", "Chamfer at I", "after ICP");
+    let unit = |m: &georef::synth::ObjectModel| unit_box(&m.surfels.points.iter().map(|p| p.cast::<f64>()).collect::<Vec<_>>());
+    for test in library.split(Split::Test) {
+        for train in library.split(Split::Train).into_iter().filter(|t| t.category == test.category) {
+            let (a, b) = (unit(test), unit(train));
+            let r = align(&a, &b);
+            let offset = Rotation3::from_matrix_unchecked(r).angle().to_degrees();
+            println!("{:<24} {:<24} {:>9.1} {:>16.4} {:>15.4}", test.name, train.name, offset, chamfer(&a, &b, &Matrix3::identity()), chamfer(&a, &b, &r));
+        }
     }
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! Fitting the refiner's step gains ([`crate::refine::gains`]) on bags with ground truth,
-//! then each category's share of the final alignment's turn ([`fit_alignment`]).
+//! then each category's share of the final alignment's turn and whether its alignment
+//! fits the instance shapes too ([`fit_alignment`]).
 //!
 //! Step by step, for each category: run the refiner with the gains already fitted for the
 //! earlier steps, take every detection's estimate before the step and the network's full
@@ -21,10 +22,12 @@ use crate::geometry::{Camera, Category, PoseEstimate};
 use crate::msgs::georef_msgs::ObjectCloudArray;
 use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
-use crate::refine::align::applied_rotation;
+use crate::priors::InstanceShape;
+use crate::refine::align::{aligned_rotation, aligned_rotation_among, applied_rotation, AlignConfig, AlignPrior};
 use crate::refine::gains::{Gain, StepGains};
 use crate::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
-use std::collections::{BTreeMap, HashMap};
+use nalgebra::Vector3;
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 
 /// One frame's detections, each with its ground truth.
@@ -171,6 +174,7 @@ pub enum CalibrateError {
 }
 
 /// One detection's estimate before a step, its full update, and its ground truth.
+#[derive(Debug, Clone)]
 struct Sample {
     before: PoseEstimate,
     after: PoseEstimate,
@@ -231,7 +235,8 @@ pub fn fit_gains(
 
 /// The fit of one category's alignment gain: the mean truncated rotation errors (°)
 /// after the last step without the alignment, with the fitted share of its turn, and
-/// with the whole turn.
+/// with the whole turn, of the fit that was chosen (the prior's, or the best of the prior
+/// and the instance shapes), and whether it fits the instance shapes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AlignFit {
     /// The category.
@@ -246,13 +251,30 @@ pub struct AlignFit {
     pub fitted: f64,
     /// The same with the whole turn.
     pub full: f64,
+    /// Whether the alignment also fits the category's instance shapes.
+    pub shapes: bool,
+    /// Mean truncated rotation error at the best share of the prior's fit alone, and of
+    /// the best fit among the prior and the instance shapes (`None` without shapes).
+    pub prior_vs_shapes: (f64, Option<f64>),
+    /// Detections whose own instance was among the shapes and was left out of their fit.
+    pub left_out: usize,
 }
 
-/// Fits each category's share of the final alignment's turn ([`crate::refine::align`])
-/// after the refiner's steps with `gains`: every detection is refined once without the
-/// alignment and once with all of it, and the share in `0..=1` that minimises the mean
-/// truncated rotation error is chosen, ties going to the smaller share (an alignment
-/// that does not help is not run). Returns `gains` with the fitted shares.
+/// The instance shape whose size is `size` to 0.1 % on every axis: a detection of that
+/// instance (`georef synth` writes an instance's size as its ground truth).
+pub fn own_shape(shapes: &[InstanceShape], size: &Vector3<f64>) -> Option<usize> {
+    shapes.iter().position(|s| s.size_m.iter().zip(size.iter()).all(|(a, b)| (a - b).abs() <= 1e-3 * a))
+}
+
+/// Fits each category's final alignment ([`crate::refine::align`]) after the refiner's
+/// steps with `gains`. Every detection is refined once without the alignment; then its
+/// cloud is fitted to the category's prior alone and to the best of the prior and the
+/// instance shapes, leaving the detection's own instance out (a fit of the very model
+/// the cloud was rendered from says nothing of an instance the shapes do not hold). The
+/// shapes are used when, at each variant's best share, they lower the mean truncated
+/// rotation error by more than twice its standard error; then the share in `0..=1` that
+/// minimises that error is chosen, ties going to the smaller share (an alignment that
+/// does not help is not run). Returns `gains` with the fitted shares and shape choices.
 pub fn fit_alignment(
     refiner: GeoRefRefiner,
     frames: &[TruthFrame],
@@ -260,26 +282,40 @@ pub fn fit_alignment(
     cfg: &FitConfig,
 ) -> Result<(GeoRefRefiner, StepGains, Vec<AlignFit>), CalibrateError> {
     let options = RefineOptions { iterations: cfg.steps, seed: 0, first_step: 1 };
-    let last_poses = |refiner: &GeoRefRefiner| -> Vec<Option<(Category, PoseEstimate)>> {
-        frames
-            .iter()
-            .flat_map(|f| refiner.refine_batch(&f.camera, &f.detections, &options))
-            .map(|r| r.ok().and_then(|r| Some((r.category, *r.trajectory.last()?))))
-            .collect()
-    };
-    let plain = StepGains { align: BTreeMap::new(), ..gains.clone() };
-    let mut refiner = refiner.with_step_gains(plain.clone());
-    let before = last_poses(&refiner);
-    let mut whole = plain.clone();
-    whole.align = Category::ALL.iter().map(|c| (*c, 1.0)).collect();
-    refiner = refiner.with_step_gains(whole);
-    let after = last_poses(&refiner);
-    let truths = frames.iter().flat_map(|f| &f.truth);
-    let mut by_category: BTreeMap<Category, Vec<Sample>> = BTreeMap::new();
-    for ((b, a), gt) in before.into_iter().zip(after).zip(truths) {
-        let (Some((category, before)), Some((_, after))) = (b, a) else { continue };
-        let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
-        by_category.entry(category).or_default().push(Sample { before, after, truth: gt.estimate, y_symmetric });
+    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeSet::new(), ..gains.clone() };
+    let refiner = refiner.with_step_gains(plain.clone());
+    let priors = refiner.priors();
+    let align_cfg = AlignConfig::default();
+    // Per category: the prior, then each instance shape.
+    let shapes: BTreeMap<Category, Vec<AlignPrior>> = Category::ALL
+        .iter()
+        .filter_map(|c| {
+            let mut list = vec![AlignPrior::new(priors.get(*c)?)];
+            list.extend(priors.shapes(*c).iter().map(|s| AlignPrior::new(&s.points)));
+            Some((*c, list))
+        })
+        .collect();
+    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<PoseEstimate>)>> = BTreeMap::new();
+    let mut left_out: BTreeMap<Category, usize> = BTreeMap::new();
+    for frame in frames {
+        let results = refiner.refine_batch(&frame.camera, &frame.detections, &options);
+        for ((det, gt), r) in frame.detections.iter().zip(&frame.truth).zip(results) {
+            let Ok(r) = r else { continue };
+            let (Some(before), Some(list)) = (r.trajectory.last().copied(), shapes.get(&r.category)) else { continue };
+            let category = r.category;
+            let turned = |rotation: Option<nalgebra::Matrix3<f64>>| PoseEstimate { rotation: rotation.unwrap_or(before.rotation), ..before };
+            let fit = |s: &AlignPrior| aligned_rotation(&align_cfg, s, &det.points, &before.rotation, &before.translation, &before.size);
+            let after = turned(fit(&list[0]).map(|a| a.rotation));
+            let with_shapes = (list.len() > 1).then(|| {
+                let own = own_shape(priors.shapes(category), &gt.estimate.size).map(|k| k + 1);
+                *left_out.entry(category).or_default() += usize::from(own.is_some());
+                let others: Vec<&AlignPrior> = list.iter().enumerate().filter(|(k, _)| Some(*k) != own).map(|(_, s)| s).collect();
+                let best = aligned_rotation_among(&align_cfg, &others, &det.points, &before.rotation, &before.translation, &before.size);
+                turned(best.map(|(_, a)| a.rotation))
+            });
+            let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
+            by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, with_shapes));
+        }
     }
     if by_category.is_empty() {
         return Err(CalibrateError::NoData);
@@ -290,19 +326,53 @@ pub fn fit_alignment(
         if samples.len() < cfg.min_detections {
             continue;
         }
-        let fit = fit_share(category, &samples, cfg);
-        if fit.gain > 0.0 {
-            out.align.insert(category, fit.gain);
+        let prior: Vec<Sample> = samples.iter().map(|(s, _)| s.clone()).collect();
+        let fit = fit_share(category, &prior, cfg);
+        let shaped: Option<Vec<Sample>> =
+            samples.iter().map(|(s, w)| w.map(|after| Sample { after, ..s.clone() })).collect();
+        let mut chosen = AlignFit { prior_vs_shapes: (fit.best, None), left_out: 0, ..fit.fit };
+        if let Some(shaped) = shaped {
+            let with = fit_share(category, &shaped, cfg);
+            chosen.prior_vs_shapes.1 = Some(with.best);
+            chosen.left_out = left_out.get(&category).copied().unwrap_or(0);
+            // Each detection's error at either variant's best share: the shapes must win
+            // by more than twice the standard error of the paired differences.
+            let d: Vec<f64> = fit.errors.iter().zip(&with.errors).map(|(p, w)| p - w).collect();
+            if significant(&d) {
+                chosen = AlignFit { shapes: true, prior_vs_shapes: chosen.prior_vs_shapes, left_out: chosen.left_out, ..with.fit };
+            }
         }
-        fits.push(fit);
+        if chosen.gain > 0.0 {
+            out.align.insert(category, chosen.gain);
+            if chosen.shapes {
+                out.align_shapes.insert(category);
+            }
+        }
+        fits.push(chosen);
     }
-    refiner = refiner.with_step_gains(out.clone());
+    let refiner = refiner.with_step_gains(out.clone());
     Ok((refiner, out, fits))
+}
+
+/// Whether the mean of `d` exceeds twice its standard error.
+fn significant(d: &[f64]) -> bool {
+    let n = d.len() as f64;
+    let m = d.iter().sum::<f64>() / n;
+    let sd = (d.iter().map(|g| (g - m) * (g - m)).sum::<f64>() / (d.len().max(2) - 1) as f64).sqrt();
+    m > 2.0 * sd / n.sqrt()
+}
+
+/// A share's fit: the [`AlignFit`] (without shapes), the mean truncated error at the best
+/// share on the grid whether or not it is kept, and each detection's error there.
+struct ShareFit {
+    fit: AlignFit,
+    best: f64,
+    errors: Vec<f64>,
 }
 
 /// The share of the alignment's turn (`before` → `after`) that minimises the mean
 /// truncated rotation error of `samples`, on the grid, ties to the smaller share.
-fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> AlignFit {
+fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> ShareFit {
     // Each detection's truncated rotation error with `share` of its turn.
     let errors = |share: f64| -> Vec<f64> {
         samples
@@ -324,16 +394,28 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> AlignFi
             best = (e, share);
         }
     }
+    let at_best = errors(best.1);
     // The share is kept only if its improvement is more than twice its standard error
     // over these detections (a category whose points barely inform the fit must not
     // get a share from noise) and at least `min_align_gain_deg`.
-    let gain: Vec<f64> = base.iter().zip(errors(best.1)).map(|(b, a)| b - a).collect();
+    let gain: Vec<f64> = base.iter().zip(&at_best).map(|(b, a)| b - a).collect();
     let m = mean(&gain);
-    let sd = (gain.iter().map(|g| (g - m) * (g - m)).sum::<f64>() / (gain.len().max(2) - 1) as f64).sqrt();
-    if m <= 2.0 * sd / (gain.len() as f64).sqrt() || m < cfg.min_align_gain_deg {
-        best = (unchanged, 0.0);
+    let kept = if !significant(&gain) || m < cfg.min_align_gain_deg { (unchanged, 0.0) } else { best };
+    ShareFit {
+        fit: AlignFit {
+            category,
+            n: samples.len(),
+            gain: kept.1,
+            unchanged,
+            fitted: kept.0,
+            full: mean(&errors(1.0)),
+            shapes: false,
+            prior_vs_shapes: (best.0, None),
+            left_out: 0,
+        },
+        best: best.0,
+        errors: at_best,
     }
-    AlignFit { category, n: samples.len(), gain: best.1, unchanged, fitted: best.0, full: mean(&errors(1.0)) }
 }
 
 /// The three gains of one category at one step, each by a grid search.
@@ -427,6 +509,20 @@ mod tests {
     }
 
     #[test]
+    fn a_detection_is_recognised_as_the_instance_of_its_size() {
+        let priors = crate::priors::Priors::load_dir(&crate::priors::Priors::shipped_dir()).unwrap();
+        let mugs = priors.shapes(Category::Mug);
+        let vignesh = mugs.iter().position(|s| s.name == "mug_vignesh").unwrap();
+        // As a bag stores it: f64 through a message, so not bit-identical.
+        let size = Vector3::new(0.140305, 0.102444, 0.08377).map(|v| (v as f32) as f64);
+        assert_eq!(own_shape(mugs, &size), Some(vignesh));
+        // Another instance, or this one with a size estimate 1 % off, is none of them.
+        assert_eq!(own_shape(mugs, &(size * 1.01)), None);
+        assert_eq!(own_shape(mugs, &Vector3::new(0.1, 0.1, 0.1)), None);
+        assert_eq!(own_shape(&[], &size), None);
+    }
+
+    #[test]
     fn the_alignment_share_lands_on_the_truth_and_noise_gets_none() {
         // Every alignment turns 8° past a truth 4° away: half of the turn is right.
         let lands: Vec<Sample> = (0..40)
@@ -437,7 +533,7 @@ mod tests {
                 y_symmetric: false,
             })
             .collect();
-        let fit = fit_share(Category::Mug, &lands, &FitConfig::default());
+        let fit = fit_share(Category::Mug, &lands, &FitConfig::default()).fit;
         assert!((fit.gain - 0.5).abs() < 1e-9 && fit.fitted < 1e-6 && fit.unchanged > 4.0, "{fit:?}");
         // Turns that help half the detections by as much as they hurt the other half,
         // plus one that helps a little: a mean gain well inside its standard error.
@@ -448,7 +544,7 @@ mod tests {
                 Sample { before: pose(3.0, 0.0, 0.1), after: pose(to, 0.0, 0.1), truth: pose(0.0, 0.0, 0.1), y_symmetric: false }
             })
             .collect();
-        let fit = fit_share(Category::Bowl, &noise, &FitConfig::default());
+        let fit = fit_share(Category::Bowl, &noise, &FitConfig::default()).fit;
         assert_eq!(fit.gain, 0.0, "{fit:?}");
         assert_eq!(fit.fitted, fit.unchanged, "{fit:?}");
         // Every detection gains 0.3°: consistent, but too small to carry to other
@@ -463,7 +559,7 @@ mod tests {
                 })
                 .collect()
         };
-        assert_eq!(fit_share(Category::Bottle, &small(0.3), &FitConfig::default()).gain, 0.0);
-        assert_eq!(fit_share(Category::Bottle, &small(0.8), &FitConfig::default()).gain, 1.0);
+        assert_eq!(fit_share(Category::Bottle, &small(0.3), &FitConfig::default()).fit.gain, 0.0);
+        assert_eq!(fit_share(Category::Bottle, &small(0.8), &FitConfig::default()).fit.gain, 1.0);
     }
 }

@@ -75,9 +75,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "the final alignment's share of its turn, and the mean rotation error after step {} (°, truncated at {}): not aligned → fitted share → whole turn",
         cfg.steps, cfg.rotation_cap_deg
     );
-    println!("{:<7} {:>4}  {:>5}  {:>20}", "class", "n", "share", "rotation °");
+    println!(
+        "(fit: the prior alone, or the best of the prior and the instance shapes, each detection's own instance left out; \
+         best share's error: prior / with shapes)"
+    );
+    println!("{:<7} {:>4}  {:>5}  {:<6}  {:>20}  {:>13}  {:>8}", "class", "n", "share", "fit", "rotation °", "prior/shapes", "left out");
     for a in &aligns {
-        println!("{:<7} {:>4}  {:>5.2}  {:>20}", a.category.name(), a.n, a.gain, format!("{:.2}→{:.2}→{:.2}", a.unchanged, a.fitted, a.full));
+        let shapes = a.prior_vs_shapes.1.map_or_else(|| "-".into(), |w| format!("{w:.2}"));
+        println!(
+            "{:<7} {:>4}  {:>5.2}  {:<6}  {:>20}  {:>13}  {:>8}",
+            a.category.name(),
+            a.n,
+            a.gain,
+            if a.shapes { "shapes" } else { "prior" },
+            format!("{:.2}→{:.2}→{:.2}", a.unchanged, a.fitted, a.full),
+            format!("{:.2}/{shapes}", a.prior_vs_shapes.0),
+            a.left_out
+        );
     }
     let names: Vec<String> = args.bags.iter().map(|b| b.file_name().map_or_else(|| b.display().to_string(), |n| n.to_string_lossy().into_owned())).collect();
     gains.fitted_on = format!(

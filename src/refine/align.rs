@@ -107,10 +107,32 @@ pub struct Alignment {
     pub inliers_before: f64,
     /// The same share at the last iteration's matches.
     pub inliers_after: f64,
+    /// The mean robust residual at the last iteration's matches, d² / (d² + σ²) with σ =
+    /// [`AlignConfig::kernel_min_m`]: 0 when every point lies on the prior, 1 when none is
+    /// near it. Fits of different shapes to one cloud compare by it.
+    pub cost: f64,
 }
 
-/// A category prior prepared for the alignment: unit-box points, their normals, and each
-/// point's nearest neighbours.
+/// Of several fits of different shapes to one cloud, the one that explains the points
+/// best (the lowest [`Alignment::cost`]), with its index; `None` if none fitted.
+pub fn best_fit(fits: impl IntoIterator<Item = (usize, Option<Alignment>)>) -> Option<(usize, Alignment)> {
+    fits.into_iter().filter_map(|(i, a)| Some((i, a?))).min_by(|a, b| a.1.cost.total_cmp(&b.1.cost).then(a.0.cmp(&b.0)))
+}
+
+/// [`aligned_rotation`] for each of `shapes`, keeping the [`best_fit`].
+pub fn aligned_rotation_among(
+    cfg: &AlignConfig,
+    shapes: &[&AlignPrior],
+    cloud: &[Point3<f32>],
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+    size: &Vector3<f64>,
+) -> Option<(usize, Alignment)> {
+    best_fit(shapes.iter().enumerate().map(|(i, s)| (i, aligned_rotation(cfg, s, cloud, rotation, translation, size))))
+}
+
+/// A category prior (or an instance shape) prepared for the alignment: unit-box points,
+/// their normals, and each point's nearest neighbours.
 #[derive(Debug, Clone)]
 pub struct AlignPrior {
     points: Vec<Vector3<f64>>,
@@ -212,6 +234,8 @@ struct Sums {
     swpp: Matrix3<f64>,
     /// Points within the inlier distance of their match.
     near: usize,
+    /// Σ d² / (d² + σ²) at the inlier distance σ.
+    cost: f64,
 }
 
 impl Default for Sums {
@@ -224,6 +248,7 @@ impl Default for Sums {
             swp: Vector3::zeros(),
             swpp: Matrix3::zeros(),
             near: 0,
+            cost: 0.0,
         }
     }
 }
@@ -242,6 +267,7 @@ impl Pass<'_> {
             };
             *m = j;
             s.near += usize::from(d2 < self.near2);
+            s.cost += d2 / (d2 + self.near2);
             let mj = &self.model[j];
             let e = p - mj;
             let k2 = self.k2;
@@ -338,7 +364,7 @@ pub fn aligned_rotation(
     let mut kernel = (cfg.kernel_start * size.norm()).max(cfg.kernel_min_m);
     let last = cfg.iterations.max(2) as f64 - 1.0;
     let near2 = cfg.kernel_min_m * cfg.kernel_min_m;
-    let (mut inliers_before, mut inliers_after) = (0usize, 0usize);
+    let (mut inliers_before, mut inliers_after, mut last_cost) = (0usize, 0usize, 0.0);
     for k in 0..cfg.iterations {
         let a = k as f64 / last;
         let pp = cfg.point_to_point * (1.0 - a) + cfg.point_to_point_final * a;
@@ -353,12 +379,13 @@ pub fn aligned_rotation(
         }
         let tree = tree.as_ref()?;
         let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, dof, scale: cfg.estimate_scale };
-        let Sums { mut h, mut g, upper, sw, swp, swpp, near } = at.sums(prior, &q, &mut matches);
+        let Sums { mut h, mut g, upper, sw, swp, swpp, near, cost } = at.sums(prior, &q, &mut matches);
         if k == 0 {
             inliers_before = near;
         }
         if k + 1 == cfg.iterations {
             inliers_after = near;
+            last_cost = cost;
         }
         let mut t = 0;
         for a in 0..dof {
@@ -415,6 +442,7 @@ pub fn aligned_rotation(
         shift_m: ta.norm(),
         inliers_before: inliers_before as f64 / n,
         inliers_after: inliers_after as f64 / n,
+        cost: last_cost / n,
     })
 }
 
@@ -490,6 +518,27 @@ mod tests {
         let rigid = error(&AlignConfig { estimate_scale: false, ..AlignConfig::default() });
         assert!(scaled < 3.0, "{scaled}° from the truth with the scale fitted (started 10° off)");
         assert!(rigid > 2.0 * scaled, "held at the wrong size the fit is {rigid}° off, fitting the scale {scaled}°");
+    }
+
+    #[test]
+    fn of_several_shapes_the_one_the_points_come_from_is_kept() {
+        // The instance: an oval body with the handle, the prior a round one. Both are
+        // candidates; the fit keeps the instance's, and the round prior fits it worse.
+        let oval: Vec<Vector3<f32>> = shape().iter().map(|p| if p.x <= 0.3 { Vector3::new(p.x, p.y, p.z * 0.6) } else { *p }).collect();
+        let (round, instance) = (AlignPrior::new(&shape()), AlignPrior::new(&oval));
+        let size = Vector3::new(0.12, 0.1, 0.12);
+        let truth = turn(Vector3::new(-0.2, 1.0, 0.3), 25.0);
+        let t = Vector3::new(0.02, 0.01, 0.75);
+        let observed = front_half(&oval, &truth, &size, &t);
+        let start = turn(Vector3::new(0.0, 1.0, 0.2), 8.0) * truth;
+        let cfg = AlignConfig::default();
+        let (k, best) = aligned_rotation_among(&cfg, &[&round, &instance], &observed, &start, &t, &size).expect("a fit");
+        let alone = aligned_rotation(&cfg, &round, &observed, &start, &t, &size).expect("a fit");
+        assert_eq!(k, 1, "the instance's shape explains its points best: {best:?} against the prior's {alone:?}");
+        assert!(best.cost < alone.cost, "{} against {}", best.cost, alone.cost);
+        let err = Rotation3::from_matrix_unchecked(best.rotation.transpose() * truth).angle().to_degrees();
+        assert!(err < 1.5, "{err}° from the truth (started 8° off)");
+        assert_eq!(best_fit([(0, None), (1, None)]), None);
     }
 
     #[test]

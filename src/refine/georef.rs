@@ -1,6 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
-use super::align::{aligned_rotation, applied_rotation, AlignConfig, AlignPrior};
+use super::align::{aligned_rotation, applied_rotation, best_fit, AlignConfig, AlignPrior};
 use super::fit::fit;
 use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
@@ -8,7 +8,7 @@ use super::update::{rot6d_to_matrix, sanitize_rotation, size_is_valid, update_tr
 use super::{Detection, PoseRefiner, RefineError, RefineOptions, Refinement};
 use crate::geometry::{Camera, Category, PoseEstimate};
 use crate::model::{Config, DenseFeatures, GeoRef, HeadOutputs};
-use crate::priors::{PriorError, Priors};
+use crate::priors::{PriorError, Priors, ShapeError};
 use crate::status::StatusCode;
 use candle_core::{DType, Device, Tensor};
 use nalgebra::{Point3, Vector3};
@@ -71,8 +71,9 @@ pub struct GeoRefRefiner {
     model: GeoRef,
     /// Behind a lock so that a running node can swap a prior through a shared refiner.
     priors: RwLock<Priors>,
-    /// The priors' normals for the final alignment, estimated on first use.
-    align_priors: RwLock<BTreeMap<Category, Arc<AlignPrior>>>,
+    /// The shapes the final alignment fits, estimated on first use: a category's prior
+    /// first, then its instance shapes.
+    align_priors: RwLock<BTreeMap<Category, Arc<Vec<AlignPrior>>>>,
     gains: StepGains,
     device: Device,
 }
@@ -119,45 +120,74 @@ impl GeoRefRefiner {
         Ok(())
     }
 
-    /// The alignment's view of `category`'s prior (`None` without a prior).
-    fn align_prior(&self, category: Category) -> Option<Arc<AlignPrior>> {
+    /// Replaces every category's instance shapes with those of `<dir>/shapes.json`; on
+    /// error the old ones are kept. Takes effect from the next `refine_batch` call.
+    pub fn set_shapes(&self, dir: &Path) -> Result<(), ShapeError> {
+        let mut priors = self.priors.write().unwrap_or_else(|poisoned| poisoned.into_inner());
+        priors.load_shapes(dir)?;
+        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).clear();
+        Ok(())
+    }
+
+    /// The alignment's view of `category`'s prior and then of its instance shapes (`None`
+    /// without a prior).
+    fn align_shapes(&self, category: Category) -> Option<Arc<Vec<AlignPrior>>> {
         if let Some(p) = self.align_priors.read().unwrap_or_else(|poisoned| poisoned.into_inner()).get(&category) {
             return Some(p.clone());
         }
-        let prior = Arc::new(AlignPrior::new(self.read_priors().get(category)?));
-        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(category, prior.clone());
-        Some(prior)
+        let shapes = {
+            let priors = self.read_priors();
+            let mut shapes = vec![AlignPrior::new(priors.get(category)?)];
+            shapes.extend(priors.shapes(category).iter().map(|s| AlignPrior::new(&s.points)));
+            Arc::new(shapes)
+        };
+        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(category, shapes.clone());
+        Some(shapes)
     }
 
     /// Turns each trajectory's last rotation by its category's share of the final
-    /// alignment's turn ([`super::align`]); detections of other categories, or whose
-    /// points give no fit, keep the network's rotation.
+    /// alignment's turn ([`super::align`]), fitted to the category's prior and, where the
+    /// gains say so, to each of its instance shapes, keeping the best fit; detections of
+    /// other categories, or whose points give no fit, keep the network's rotation.
     fn align_last(&self, trajectories: &mut [Result<SampledTrajectory, RefineError>], clouds: &[&[Point3<f32>]], categories: &[Option<Category>]) {
         let cfg = AlignConfig::default();
-        let jobs: Vec<(usize, Category, f64, Arc<AlignPrior>)> = categories
+        let jobs: Vec<(usize, Category, f64, Arc<Vec<AlignPrior>>)> = categories
             .iter()
             .enumerate()
             .filter_map(|(i, c)| {
                 let c = (*c)?;
                 let share = self.gains.align(c);
                 (share > 0.0 && trajectories[i].is_ok()).then_some(())?;
-                Some((i, c, share, self.align_prior(c)?))
+                Some((i, c, share, self.align_shapes(c)?))
             })
             .collect();
-        let turned: Vec<(usize, Option<nalgebra::Matrix3<f64>>)> = jobs
-            .par_iter()
-            .map(|(i, category, share, prior)| {
-                let Ok(traj) = &trajectories[*i] else { return (*i, None) };
-                let last = traj.poses.last().expect("a trajectory starts with its initial pose");
-                let partial = aligned_rotation(&cfg, prior, clouds[*i], &last.rotation, &last.translation, &last.size)
-                    .map(|a| applied_rotation(*category, &last.rotation, &a.rotation, *share));
-                (*i, partial)
+        // One task per (detection, shape): a frame's few detections would leave a worker idle.
+        let fits: Vec<(usize, usize, Option<super::align::Alignment>)> = jobs
+            .iter()
+            .enumerate()
+            .flat_map(|(j, (_, c, _, shapes))| {
+                let n = if self.gains.align_shapes.contains(c) { shapes.len() } else { 1 };
+                (0..n).map(move |k| (j, k))
+            })
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|(j, k)| {
+                let (i, _, _, shapes) = &jobs[j];
+                let fit = match &trajectories[*i] {
+                    Ok(traj) => {
+                        let last = traj.poses.last().expect("a trajectory starts with its initial pose");
+                        aligned_rotation(&cfg, &shapes[k], clouds[*i], &last.rotation, &last.translation, &last.size)
+                    }
+                    Err(_) => None,
+                };
+                (j, k, fit)
             })
             .collect();
-        for (i, rotation) in turned {
-            if let (Some(r), Ok(traj)) = (rotation, &mut trajectories[i]) {
+        for (j, (i, category, share, _)) in jobs.iter().enumerate() {
+            let Some((_, a)) = best_fit(fits.iter().filter(|f| f.0 == j).map(|f| (f.1, f.2))) else { continue };
+            if let Ok(traj) = &mut trajectories[*i] {
                 if let Some(last) = traj.poses.last_mut() {
-                    last.rotation = r;
+                    last.rotation = applied_rotation(*category, &last.rotation, &a.rotation, *share);
                 }
             }
         }

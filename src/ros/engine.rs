@@ -25,6 +25,7 @@ pub fn load_priors(settings: &Settings) -> Result<Priors, String> {
     for (category, path) in &settings.priors {
         priors.set(*category, path).map_err(|e| e.to_string())?;
     }
+    priors.load_shapes(&settings.shapes_dir).map_err(|e| e.to_string())?;
     Ok(priors)
 }
 
@@ -80,6 +81,14 @@ impl ParamEffects for EngineEffects {
                 .map_err(|e| e.to_string())?;
             return Ok(());
         }
+        if name == "shapes_dir" {
+            self.refiner
+                .read()
+                .unwrap_or_else(|e| e.into_inner())
+                .set_shapes(Path::new(path))
+                .map_err(|e| e.to_string())?;
+            return Ok(());
+        }
         if name == "model_path" {
             let (model, gains) = load_network(Path::new(path), &Device::Cpu)?;
             let mut r = self.refiner.write().unwrap_or_else(|e| e.into_inner());
@@ -122,5 +131,21 @@ mod tests {
         let path = ParameterValue::String(crate::ros::params::DEFAULT_MODEL.into());
         effects.apply("model_path", &path, &table.settings()).unwrap();
         assert!(gains().is_paper());
+    }
+
+    #[test]
+    fn the_shapes_dir_parameter_reloads_the_instance_shapes_or_keeps_them() {
+        let table = ParamTable::new();
+        let effects = EngineEffects { refiner: Arc::new(RwLock::new(build(&table.settings()).unwrap())) };
+        let cameras = || effects.refiner.read().unwrap().priors().shapes(Category::Camera).len();
+        assert_eq!(cameras(), 3, "the node starts with the shipped shapes");
+        let empty = tempfile::tempdir().unwrap();
+        let set = |dir: &Path| effects.apply("shapes_dir", &ParameterValue::String(dir.display().to_string()), &table.settings());
+        let e = set(empty.path()).unwrap_err();
+        assert!(e.contains("shapes.json"), "{e}");
+        assert_eq!(cameras(), 3, "a directory without an index is refused and the shapes kept");
+        std::fs::write(empty.path().join("shapes.json"), "{}").unwrap();
+        set(empty.path()).unwrap();
+        assert_eq!(cameras(), 0, "an empty index: the alignment fits the priors alone");
     }
 }

@@ -45,6 +45,8 @@ pub struct Settings {
     pub step_gains: bool,
     /// One prior PLY per category.
     pub priors: BTreeMap<Category, PathBuf>,
+    /// The directory of instance shapes (`shapes.json`) the final alignment may fit.
+    pub shapes_dir: PathBuf,
     /// Observed and prior points per detection fed to the network.
     pub num_points: usize,
     /// Most detections refined in one network call.
@@ -151,6 +153,13 @@ impl ParamTable {
                 String(format!("config/priors/{}.ply", c.name())),
             ));
         }
+        specs.push(spec(
+            "shapes_dir",
+            "Directory of instance shapes (shapes.json and its PLYs) that the final alignment fits besides the prior, for the categories the step gains name; setting it reloads them, a bad directory is refused and the old shapes kept.",
+            Kind::Path,
+            false,
+            String("config/priors/shapes".into()),
+        ));
         let values = specs.iter().map(|s| (s.name.clone(), s.default.clone())).collect();
         ParamTable { specs, values }
     }
@@ -248,6 +257,7 @@ impl ParamTable {
                 .iter()
                 .map(|c| (*c, PathBuf::from(string(&format!("priors.{}", c.name())))))
                 .collect(),
+            shapes_dir: PathBuf::from(string("shapes_dir")),
             num_points: int("num_points") as usize,
             max_batch: int("max_batch") as usize,
             queue_depth: int("queue_depth") as usize,

@@ -1,0 +1,66 @@
+//! The final alignment ([`georef::refine::align`]) of each camera, laptop and mug of a bag
+//! with ground truth, fitted to the category's prior and to each REAL275 instance model of
+//! the category, train and test: one line per detection and shape (tab-separated) with the
+//! fit's rotation error, its cost (what chooses among shapes) and the truth's size (which
+//! names the instance), for the analysis in docs/training.md, "Session 20". The test
+//! instances are there to measure how well the cost tells the right shape; the refiner
+//! only ever holds the train instances.
+//!
+//! ```sh
+//! cargo run --release --example shapes_probe -- runs/val-test-s16.mcap > /tmp/shapes.tsv
+//! ```
+use anyhow::Context;
+use georef::calibrate::frames_with_truth;
+use georef::eval::rotation_error_deg;
+use georef::geometry::Category;
+use georef::priors::Priors;
+use georef::refine::align::{aligned_rotation, AlignConfig, AlignPrior};
+use georef::refine::{load_network, GeoRefRefiner, PoseRefiner, RefineOptions};
+use georef::synth::ModelLibrary;
+use nalgebra::Vector3;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn main() -> anyhow::Result<()> {
+    let bag = std::env::args().nth(1).context("usage: shapes_probe BAG")?;
+    let weights = Path::new("config/models/georef.safetensors");
+    let (network, mut gains) = load_network(weights, &candle_core::Device::Cpu).map_err(anyhow::Error::msg)?;
+    gains.align = BTreeMap::new();
+    let priors = Priors::load_dir(&Priors::shipped_dir())?;
+    let library = ModelLibrary::load(&ModelLibrary::default_dir())?;
+    let cats = [Category::Camera, Category::Mug, Category::Laptop];
+    let mut bank: BTreeMap<Category, Vec<(String, AlignPrior)>> = BTreeMap::new();
+    for c in cats {
+        let mut v = vec![("prior".to_string(), AlignPrior::new(priors.get(c).context("prior")?))];
+        for m in library.models().iter().filter(|m| m.category == c) {
+            let s = m.size.cast::<f32>();
+            let pts: Vec<Vector3<f32>> = m.surfels.points.iter().map(|p| p.component_div(&s)).collect();
+            v.push((format!("{}:{}", m.split, m.name), AlignPrior::new(&pts)));
+        }
+        bank.insert(c, v);
+    }
+    let refiner = GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains);
+    let (frames, _) = frames_with_truth(Path::new(&bag))?;
+    let options = RefineOptions::default();
+    let cfg = AlignConfig::default();
+    println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size");
+    for frame in &frames {
+        let nets = refiner.refine_batch(&frame.camera, &frame.detections, &options);
+        for ((det, gt), net) in frame.detections.iter().zip(&frame.truth).zip(nets) {
+            let Ok(net) = net else { continue };
+            let c = net.category;
+            let Some(templates) = bank.get(&c) else { continue };
+            let sym = c == Category::Mug && gt.handle_visible == Some(false);
+            let last = net.trajectory.last().context("a trajectory")?;
+            let err = |r: &nalgebra::Matrix3<f64>| rotation_error_deg(r, &gt.estimate.rotation, sym);
+            for (name, t) in templates {
+                let a = aligned_rotation(&cfg, t, &det.points, &last.rotation, &last.translation, &last.size);
+                match a {
+                    Some(a) => println!("{}\t{c}\t{}\t{:.3}\t{name}\t{:.3}\t{:.5}\t{:.4}\t{:.2}\t{:.5},{:.5},{:.5}", det.id, sym as u8, err(&last.rotation), err(&a.rotation), a.cost, a.inliers_after, a.turn_deg, gt.estimate.size.x, gt.estimate.size.y, gt.estimate.size.z),
+                    None => println!("{}\t{c}\t{}\t{:.3}\t{name}\tnan\tnan\tnan\tnan\t{:.5},{:.5},{:.5}", det.id, sym as u8, err(&last.rotation), gt.estimate.size.x, gt.estimate.size.y, gt.estimate.size.z),
+                }
+            }
+        }
+    }
+    Ok(())
+}
