@@ -42,7 +42,17 @@ fn main() -> anyhow::Result<()> {
     let refiner = GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains);
     let (frames, _) = frames_with_truth(Path::new(&bag))?;
     let options = RefineOptions::default();
-    let cfg = AlignConfig::default();
+    // `POINTS=n`, `ITERATIONS=n` and `DECAY=f` probe cheaper fits.
+    let mut cfg = AlignConfig::default();
+    if let Ok(n) = std::env::var("POINTS") {
+        cfg.points = n.parse()?;
+    }
+    if let Ok(n) = std::env::var("ITERATIONS") {
+        cfg.iterations = n.parse()?;
+    }
+    if let Ok(f) = std::env::var("DECAY") {
+        cfg.kernel_decay = f.parse()?;
+    }
     println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size");
     for frame in &frames {
         let nets = refiner.refine_batch(&frame.camera, &frame.detections, &options);
