@@ -23,11 +23,11 @@ use crate::msgs::georef_msgs::ObjectCloudArray;
 use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::priors::InstanceShape;
-use crate::refine::align::{aligned_rotation, aligned_rotation_among, applied_rotation, AlignConfig, AlignPrior};
+use crate::refine::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, AlignConfig, AlignPrior, Alignment};
 use crate::refine::gains::{Gain, StepGains};
 use crate::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
 use nalgebra::Vector3;
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 /// One frame's detections, each with its ground truth.
@@ -253,12 +253,19 @@ pub struct AlignFit {
     pub full: f64,
     /// Whether the alignment also fits the category's instance shapes.
     pub shapes: bool,
+    /// The margin by which a shape's cost must undercut the prior's
+    /// ([`crate::refine::align::chosen_fit`]), fitted on [`SHAPE_MARGINS`] (0 without shapes).
+    pub margin: f64,
     /// Mean truncated rotation error at the best share of the prior's fit alone, and of
     /// the best fit among the prior and the instance shapes (`None` without shapes).
     pub prior_vs_shapes: (f64, Option<f64>),
     /// Detections whose own instance was among the shapes and was left out of their fit.
     pub left_out: usize,
 }
+
+/// The margins [`fit_alignment`] tries: a shape's cost (a mean robust residual, 0–1) must
+/// undercut the prior's by this much to replace it.
+pub const SHAPE_MARGINS: [f64; 9] = [0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05];
 
 /// The instance shape whose size is `size` to 0.1 % on every axis: a detection of that
 /// instance (`georef synth` writes an instance's size as its ground truth).
@@ -270,8 +277,9 @@ pub fn own_shape(shapes: &[InstanceShape], size: &Vector3<f64>) -> Option<usize>
 /// steps with `gains`. Every detection is refined once without the alignment; then its
 /// cloud is fitted to the category's prior alone and to the best of the prior and the
 /// instance shapes, leaving the detection's own instance out (a fit of the very model
-/// the cloud was rendered from says nothing of an instance the shapes do not hold). The
-/// shapes are used when, at each variant's best share, they lower the mean truncated
+/// the cloud was rendered from says nothing of an instance the shapes do not hold); the
+/// best shape replaces the prior only when its cost is lower by a margin, the one of
+/// [`SHAPE_MARGINS`] whose best share fits best. The shapes are used when, at each variant's best share, they lower the mean truncated
 /// rotation error by more than twice its standard error; then the share in `0..=1` that
 /// minimises that error is chosen, ties going to the smaller share (an alignment that
 /// does not help is not run). Returns `gains` with the fitted shares and shape choices.
@@ -282,7 +290,7 @@ pub fn fit_alignment(
     cfg: &FitConfig,
 ) -> Result<(GeoRefRefiner, StepGains, Vec<AlignFit>), CalibrateError> {
     let options = RefineOptions { iterations: cfg.steps, seed: 0, first_step: 1 };
-    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeSet::new(), ..gains.clone() };
+    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), ..gains.clone() };
     let refiner = refiner.with_step_gains(plain.clone());
     let priors = refiner.priors();
     let align_cfg = AlignConfig::default();
@@ -295,7 +303,10 @@ pub fn fit_alignment(
             Some((*c, list))
         })
         .collect();
-    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<PoseEstimate>)>> = BTreeMap::new();
+    // Each detection's sample with the prior's fit, and the prior's and the best other
+    // shape's fits (for the margin) when the category has shapes.
+    type Fits = (Option<Alignment>, Option<(usize, Alignment)>);
+    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<Fits>)>> = BTreeMap::new();
     let mut left_out: BTreeMap<Category, usize> = BTreeMap::new();
     for frame in frames {
         let results = refiner.refine_batch(&frame.camera, &frame.detections, &options);
@@ -303,15 +314,14 @@ pub fn fit_alignment(
             let Ok(r) = r else { continue };
             let (Some(before), Some(list)) = (r.trajectory.last().copied(), shapes.get(&r.category)) else { continue };
             let category = r.category;
-            let turned = |rotation: Option<nalgebra::Matrix3<f64>>| PoseEstimate { rotation: rotation.unwrap_or(before.rotation), ..before };
             let fit = |s: &AlignPrior| aligned_rotation(&align_cfg, s, &det.points, &before.rotation, &before.translation, &before.size);
-            let after = turned(fit(&list[0]).map(|a| a.rotation));
+            let prior = fit(&list[0]);
+            let after = PoseEstimate { rotation: prior.map_or(before.rotation, |a| a.rotation), ..before };
             let with_shapes = (list.len() > 1).then(|| {
                 let own = own_shape(priors.shapes(category), &gt.estimate.size).map(|k| k + 1);
                 *left_out.entry(category).or_default() += usize::from(own.is_some());
-                let others: Vec<&AlignPrior> = list.iter().enumerate().filter(|(k, _)| Some(*k) != own).map(|(_, s)| s).collect();
-                let best = aligned_rotation_among(&align_cfg, &others, &det.points, &before.rotation, &before.translation, &before.size);
-                turned(best.map(|(_, a)| a.rotation))
+                let others = list.iter().enumerate().skip(1).filter(|(k, _)| Some(*k) != own);
+                (prior, best_fit(others.map(|(k, s)| (k, fit(s)))))
             });
             let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
             by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, with_shapes));
@@ -328,24 +338,37 @@ pub fn fit_alignment(
         }
         let prior: Vec<Sample> = samples.iter().map(|(s, _)| s.clone()).collect();
         let fit = fit_share(category, &prior, cfg);
-        let shaped: Option<Vec<Sample>> =
-            samples.iter().map(|(s, w)| w.map(|after| Sample { after, ..s.clone() })).collect();
         let mut chosen = AlignFit { prior_vs_shapes: (fit.best, None), left_out: 0, ..fit.fit };
-        if let Some(shaped) = shaped {
-            let with = fit_share(category, &shaped, cfg);
+        // With the shapes: at each margin of the grid the detections' rotations, and the
+        // margin whose best share fits best (ties to the smaller margin).
+        let with_margin = |margin: f64| -> Option<Vec<Sample>> {
+            samples
+                .iter()
+                .map(|(s, w)| {
+                    let (prior, shape) = (*w)?;
+                    let rotation = chosen_fit(prior, shape, margin).map_or(s.before.rotation, |(_, a)| a.rotation);
+                    Some(Sample { after: PoseEstimate { rotation, ..s.before }, ..s.clone() })
+                })
+                .collect()
+        };
+        let best_margin = SHAPE_MARGINS
+            .iter()
+            .filter_map(|m| Some((*m, fit_share(category, &with_margin(*m)?, cfg))))
+            .min_by(|a, b| a.1.best.total_cmp(&b.1.best).then(a.0.total_cmp(&b.0)));
+        if let Some((margin, with)) = best_margin {
             chosen.prior_vs_shapes.1 = Some(with.best);
             chosen.left_out = left_out.get(&category).copied().unwrap_or(0);
             // Each detection's error at either variant's best share: the shapes must win
             // by more than twice the standard error of the paired differences.
             let d: Vec<f64> = fit.errors.iter().zip(&with.errors).map(|(p, w)| p - w).collect();
             if significant(&d) {
-                chosen = AlignFit { shapes: true, prior_vs_shapes: chosen.prior_vs_shapes, left_out: chosen.left_out, ..with.fit };
+                chosen = AlignFit { shapes: true, margin, prior_vs_shapes: chosen.prior_vs_shapes, left_out: chosen.left_out, ..with.fit };
             }
         }
         if chosen.gain > 0.0 {
             out.align.insert(category, chosen.gain);
             if chosen.shapes {
-                out.align_shapes.insert(category);
+                out.align_shapes.insert(category, chosen.margin);
             }
         }
         fits.push(chosen);
@@ -410,6 +433,7 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> ShareFi
             fitted: kept.0,
             full: mean(&errors(1.0)),
             shapes: false,
+            margin: 0.0,
             prior_vs_shapes: (best.0, None),
             left_out: 0,
         },

@@ -70,11 +70,11 @@ fn gains_are_fitted_written_beside_the_weights_and_used_by_replay_unless_paper_s
     let align_rows: Vec<Vec<&str>> = table
         .lines()
         .map(|l| l.split_whitespace().collect::<Vec<_>>())
-        .filter(|w| w.len() == 7 && categories.contains(&w[0]) && ["prior", "shapes"].contains(&w[3]))
+        .filter(|w| w.len() == 8 && categories.contains(&w[0]) && ["prior", "shapes"].contains(&w[3]))
         .collect();
     assert!(align_rows.len() >= 4, "{table}");
     for w in &align_rows {
-        assert_eq!(w[6], w[1], "left out = detections: {w:?}");
+        assert_eq!(w[7], w[1], "left out = detections: {w:?}");
     }
 
     // Replay loads the gains beside the weights; --paper-steps is a copy without them.

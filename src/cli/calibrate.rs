@@ -76,18 +76,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.steps, cfg.rotation_cap_deg
     );
     println!(
-        "(fit: the prior alone, or the best of the prior and the instance shapes, each detection's own instance left out; \
-         best share's error: prior / with shapes)"
+        "(fit: the prior alone, or the best of the prior and the instance shapes, each detection's own instance left out, \
+         a shape used when its cost undercuts the prior's by the margin; best share's error: prior / with shapes)"
     );
-    println!("{:<7} {:>4}  {:>5}  {:<6}  {:>20}  {:>13}  {:>8}", "class", "n", "share", "fit", "rotation °", "prior/shapes", "left out");
+    println!("{:<7} {:>4}  {:>5}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}", "class", "n", "share", "fit", "margin", "rotation °", "prior/shapes", "left out");
+    let margin = |a: &georef::calibrate::AlignFit| if a.shapes { format!("{:.3}", a.margin) } else { "-".into() };
     for a in &aligns {
         let shapes = a.prior_vs_shapes.1.map_or_else(|| "-".into(), |w| format!("{w:.2}"));
         println!(
-            "{:<7} {:>4}  {:>5.2}  {:<6}  {:>20}  {:>13}  {:>8}",
+            "{:<7} {:>4}  {:>5.2}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}",
             a.category.name(),
             a.n,
             a.gain,
             if a.shapes { "shapes" } else { "prior" },
+            margin(a),
             format!("{:.2}→{:.2}→{:.2}", a.unchanged, a.fitted, a.full),
             format!("{:.2}/{shapes}", a.prior_vs_shapes.0),
             a.left_out

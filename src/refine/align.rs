@@ -119,16 +119,33 @@ pub fn best_fit(fits: impl IntoIterator<Item = (usize, Option<Alignment>)>) -> O
     fits.into_iter().filter_map(|(i, a)| Some((i, a?))).min_by(|a, b| a.1.cost.total_cmp(&b.1.cost).then(a.0.cmp(&b.0)))
 }
 
-/// [`aligned_rotation`] for each of `shapes`, keeping the [`best_fit`].
+/// The fit the alignment uses, of the prior's (`prior`) and the instance shapes' best
+/// (`shape`, [`best_fit`]): the shape's when its cost is lower than the prior's by more
+/// than `margin`, else the prior's. A shape that barely explains the points better than
+/// the mean shape is as likely another instance's frame as this one's; the margin is
+/// fitted per category by [`crate::calibrate`].
+pub fn chosen_fit(prior: Option<Alignment>, shape: Option<(usize, Alignment)>, margin: f64) -> Option<(usize, Alignment)> {
+    match (prior, shape) {
+        (Some(p), Some((k, s))) => Some(if s.cost < p.cost - margin { (k, s) } else { (0, p) }),
+        (Some(p), None) => Some((0, p)),
+        (None, shape) => shape,
+    }
+}
+
+/// [`aligned_rotation`] for the prior (`shapes[0]`) and each instance shape after it,
+/// keeping the [`chosen_fit`] with `margin`; the index is into `shapes`.
 pub fn aligned_rotation_among(
     cfg: &AlignConfig,
     shapes: &[&AlignPrior],
+    margin: f64,
     cloud: &[Point3<f32>],
     rotation: &Matrix3<f64>,
     translation: &Vector3<f64>,
     size: &Vector3<f64>,
 ) -> Option<(usize, Alignment)> {
-    best_fit(shapes.iter().enumerate().map(|(i, s)| (i, aligned_rotation(cfg, s, cloud, rotation, translation, size))))
+    let fit = |s: &AlignPrior| aligned_rotation(cfg, s, cloud, rotation, translation, size);
+    let prior = fit(shapes.first()?);
+    chosen_fit(prior, best_fit(shapes.iter().enumerate().skip(1).map(|(i, s)| (i, fit(s)))), margin)
 }
 
 /// A category prior (or an instance shape) prepared for the alignment: unit-box points,
@@ -532,13 +549,19 @@ mod tests {
         let observed = front_half(&oval, &truth, &size, &t);
         let start = turn(Vector3::new(0.0, 1.0, 0.2), 8.0) * truth;
         let cfg = AlignConfig::default();
-        let (k, best) = aligned_rotation_among(&cfg, &[&round, &instance], &observed, &start, &t, &size).expect("a fit");
+        let (k, best) = aligned_rotation_among(&cfg, &[&round, &instance], 0.0, &observed, &start, &t, &size).expect("a fit");
         let alone = aligned_rotation(&cfg, &round, &observed, &start, &t, &size).expect("a fit");
         assert_eq!(k, 1, "the instance's shape explains its points best: {best:?} against the prior's {alone:?}");
         assert!(best.cost < alone.cost, "{} against {}", best.cost, alone.cost);
         let err = Rotation3::from_matrix_unchecked(best.rotation.transpose() * truth).angle().to_degrees();
         assert!(err < 1.5, "{err}° from the truth (started 8° off)");
         assert_eq!(best_fit([(0, None), (1, None)]), None);
+        // A margin larger than the shape's lead keeps the prior.
+        let lead = alone.cost - best.cost;
+        let (k, _) = aligned_rotation_among(&cfg, &[&round, &instance], lead + 1e-6, &observed, &start, &t, &size).expect("a fit");
+        assert_eq!(k, 0);
+        assert_eq!(chosen_fit(None, Some((2, best)), 1.0), Some((2, best)));
+        assert_eq!(chosen_fit(Some(alone), None, 0.0), Some((0, alone)));
     }
 
     #[test]

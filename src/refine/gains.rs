@@ -18,7 +18,7 @@
 use crate::geometry::Category;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// The most steps a gains file may list per category (runs longer than the list reuse
@@ -96,10 +96,11 @@ pub struct StepGains {
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub align: BTreeMap<Category, f64>,
     /// The categories whose alignment also fits each of the category's instance shapes
-    /// ([`crate::priors::InstanceShape`]) and keeps the fit that explains the points best;
-    /// the others fit the prior alone.
-    #[serde(default, skip_serializing_if = "BTreeSet::is_empty")]
-    pub align_shapes: BTreeSet<Category>,
+    /// ([`crate::priors::InstanceShape`]), each with the margin by which the best shape's
+    /// cost must undercut the prior's to be used ([`super::align::chosen_fit`]); the
+    /// others fit the prior alone.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub align_shapes: BTreeMap<Category, f64>,
 }
 
 /// Why a gains file could not be used.

@@ -1,6 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
-use super::align::{aligned_rotation, applied_rotation, best_fit, AlignConfig, AlignPrior};
+use super::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, AlignConfig, AlignPrior};
 use super::fit::fit;
 use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
@@ -166,7 +166,7 @@ impl GeoRefRefiner {
             .iter()
             .enumerate()
             .flat_map(|(j, (_, c, _, shapes))| {
-                let n = if self.gains.align_shapes.contains(c) { shapes.len() } else { 1 };
+                let n = if self.gains.align_shapes.contains_key(c) { shapes.len() } else { 1 };
                 (0..n).map(move |k| (j, k))
             })
             .collect::<Vec<_>>()
@@ -184,7 +184,10 @@ impl GeoRefRefiner {
             })
             .collect();
         for (j, (i, category, share, _)) in jobs.iter().enumerate() {
-            let Some((_, a)) = best_fit(fits.iter().filter(|f| f.0 == j).map(|f| (f.1, f.2))) else { continue };
+            let mine = || fits.iter().filter(|f| f.0 == j);
+            let prior = mine().find(|f| f.1 == 0).and_then(|f| f.2);
+            let margin = self.gains.align_shapes.get(category).copied().unwrap_or(0.0);
+            let Some((_, a)) = chosen_fit(prior, best_fit(mine().filter(|f| f.1 > 0).map(|f| (f.1, f.2))), margin) else { continue };
             if let Ok(traj) = &mut trajectories[*i] {
                 if let Some(last) = traj.poses.last_mut() {
                     last.rotation = applied_rotation(*category, &last.rotation, &a.rotation, *share);
