@@ -158,15 +158,26 @@ pub fn track(data: &[u8]) {
 /// translation; size) and an object cloud (f32 x, y, z to the end, at most
 /// `TRACK_FUZZ_POINTS`), and runs the final alignment
 /// ([`crate::refine::align::aligned_rotation`]) from that estimate with the shipped
-/// prior: a rotation it returns must be finite and proper, and its statistics finite.
+/// prior, and, when the category byte's high bit is set, the choice among the prior and
+/// the category's shipped instance shapes
+/// ([`crate::refine::align::aligned_rotation_among`]): a rotation it returns must be
+/// finite and proper, its statistics finite, its cost within 0..=1.
 pub fn align(data: &[u8]) {
     use crate::geometry::Category;
-    use crate::refine::align::{aligned_rotation, AlignConfig, AlignPrior};
+    use crate::refine::align::{aligned_rotation, aligned_rotation_among, AlignConfig, AlignPrior, Alignment};
     use nalgebra::{Point3, Rotation3, Vector3};
-    static PRIORS: std::sync::OnceLock<Vec<AlignPrior>> = std::sync::OnceLock::new();
+    // Per category: the prior, then its instance shapes.
+    static PRIORS: std::sync::OnceLock<Vec<Vec<AlignPrior>>> = std::sync::OnceLock::new();
     let priors = PRIORS.get_or_init(|| {
         let p = crate::priors::Priors::load_dir(&crate::priors::Priors::shipped_dir()).expect("the shipped priors");
-        Category::ALL.iter().map(|c| AlignPrior::new(p.get(*c).expect("a shipped prior"))).collect()
+        Category::ALL
+            .iter()
+            .map(|c| {
+                let mut list = vec![AlignPrior::new(p.get(*c).expect("a shipped prior"))];
+                list.extend(p.shapes(*c).iter().map(|s| AlignPrior::new(&s.points)));
+                list
+            })
+            .collect()
     });
     let Some((&c, rest)) = data.split_first() else { return };
     if rest.len() < 36 {
@@ -183,13 +194,26 @@ pub fn align(data: &[u8]) {
         .take(TRACK_FUZZ_POINTS)
         .map(|p| Point3::new(f(&p[0..4]) as f32, f(&p[4..8]) as f32, f(&p[8..12]) as f32))
         .collect();
-    let prior = &priors[c as usize % priors.len()];
+    let shapes = &priors[(c & 0x7f) as usize % priors.len()];
     let (t, s) = (Vector3::new(v[3], v[4], v[5]), Vector3::new(v[6], v[7], v[8]));
-    if let Some(a) = aligned_rotation(&AlignConfig::default(), prior, &cloud, &rotation, &t, &s) {
+    let check = |a: &Alignment| {
         let r = a.rotation;
         assert!([a.turn_deg, a.shift_m, a.inliers_before, a.inliers_after].iter().all(|x| x.is_finite()), "a statistic that is not finite: {a:?}");
+        assert!((0.0..=1.0).contains(&a.cost), "a cost outside 0..=1: {a:?}");
         assert!(r.iter().all(|x| x.is_finite()), "a rotation that is not finite: {r}");
         assert!((r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6 && r.determinant() > 0.0, "not a rotation: {r}");
+    };
+    let cfg = AlignConfig::default();
+    if c & 0x80 == 0 {
+        if let Some(a) = aligned_rotation(&cfg, &shapes[0], &cloud, &rotation, &t, &s) {
+            check(&a);
+        }
+    } else {
+        let refs: Vec<&AlignPrior> = shapes.iter().collect();
+        if let Some((k, a)) = aligned_rotation_among(&cfg, &refs, 0.01, &cloud, &rotation, &t, &s) {
+            assert!(k < refs.len(), "shape {k} of {}", refs.len());
+            check(&a);
+        }
     }
 }
 

@@ -201,6 +201,9 @@ fn write_seeds() {
         }
     }
     seed("align", "object", &align);
+    // The same through the choice among the mug's prior and instance shapes.
+    align[0] |= 0x80;
+    seed("align", "shapes", &align);
     seed("pointcloud", "plain", &to_cdr(&clouds.clouds[0].cloud).unwrap());
     let layout = EncodeLayout {
         datatype: PointField::FLOAT64,
