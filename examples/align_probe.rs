@@ -2,9 +2,9 @@
 //! with ground truth: the network's last rotation error, the error with the whole fitted
 //! turn, the fit's own statistics, and the ICP baseline's error, one line per detection
 //! (tab-separated) for the analysis in docs/training.md, "Session 19". `SCALE_PRIOR=w` (or
-//! `none`: the fit at the network's size), `ITERATIONS=n` and `DECAY=f` change the fit's
-//! settings; `ICP_VARIANTS=1` adds the ICP baseline started from the network's estimate,
-//! without its visibility z-buffer and without its scale.
+//! `none`: the fit at the network's size), `POINTS=n`, `ITERATIONS=n` and `DECAY=f` change
+//! the fit's settings; `ICP_VARIANTS=1` adds the ICP baseline started from the network's
+//! estimate, without its visibility z-buffer and without its scale.
 //!
 //! ```sh
 //! cargo run --release --example align_probe -- runs/val-train-default.mcap > /tmp/probe.tsv
@@ -17,36 +17,29 @@ use georef::geometry::Category;
 use georef::icp::{IcpConfig, IcpRefiner};
 use georef::priors::Priors;
 use georef::refine::align::{aligned_rotation, applied_rotation, AlignConfig, AlignPrior};
-use georef::refine::{load_network, GeoRefRefiner, PoseRefiner, RefineOptions};
+use georef::refine::{PoseRefiner, RefineOptions};
 use std::collections::BTreeMap;
 use std::path::Path;
 
+mod probe;
+
 fn main() -> anyhow::Result<()> {
     let bag = std::env::args().nth(1).context("usage: align_probe BAG")?;
-    let weights = Path::new("config/models/georef.safetensors");
-    let (network, mut gains) = load_network(weights, &candle_core::Device::Cpu).map_err(anyhow::Error::msg)?;
-    gains.align = BTreeMap::new();
     let priors = Priors::load_dir(&Priors::shipped_dir())?;
     let icp = IcpRefiner::new(&priors, IcpConfig::default());
     let icp_novis = IcpRefiner::new(&priors, IcpConfig { visibility: false, ..IcpConfig::default() });
     let icp_noscale = IcpRefiner::new(&priors, IcpConfig { estimate_scale: false, ..IcpConfig::default() });
     let aligns: BTreeMap<Category, AlignPrior> =
         Category::ALL.iter().filter_map(|c| Some((*c, AlignPrior::new(priors.get(*c)?)))).collect();
-    let refiner = GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains);
+    let refiner = probe::unaligned_refiner(priors)?;
     let (frames, _) = frames_with_truth(Path::new(&bag))?;
     let options = RefineOptions::default();
-    // `SCALE_PRIOR=w` (or `none`), `ITERATIONS=n`, `DECAY=f` probe other settings.
-    let mut cfg = match std::env::var("SCALE_PRIOR").ok().as_deref() {
+    // `SCALE_PRIOR=w` (or `none`), `POINTS=n`, `ITERATIONS=n`, `DECAY=f` probe other settings.
+    let cfg = probe::from_env(match std::env::var("SCALE_PRIOR").ok().as_deref() {
         None => AlignConfig::default(),
         Some("none") => AlignConfig { estimate_scale: false, ..AlignConfig::default() },
         Some(w) => AlignConfig { scale_prior: w.parse()?, ..AlignConfig::default() },
-    };
-    if let Ok(n) = std::env::var("ITERATIONS") {
-        cfg.iterations = n.parse()?;
-    }
-    if let Ok(f) = std::env::var("DECAY") {
-        cfg.kernel_decay = f.parse()?;
-    }
+    })?;
     println!("id\tcategory\tsym\tt_cm\tinit\tnet\tfull\tturn\tshift_cm\tin_before\tin_after\ticp\ticp_t_cm\ticp_net\tnovis\tnoscale\tshares");
     for frame in &frames {
         let nets = refiner.refine_batch(&frame.camera, &frame.detections, &options);

@@ -15,17 +15,16 @@ use georef::eval::rotation_error_deg;
 use georef::geometry::Category;
 use georef::priors::Priors;
 use georef::refine::align::{aligned_rotation, AlignConfig, AlignPrior};
-use georef::refine::{load_network, GeoRefRefiner, PoseRefiner, RefineOptions};
+use georef::refine::{PoseRefiner, RefineOptions};
 use georef::synth::ModelLibrary;
 use nalgebra::Vector3;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+mod probe;
+
 fn main() -> anyhow::Result<()> {
     let bag = std::env::args().nth(1).context("usage: shapes_probe BAG")?;
-    let weights = Path::new("config/models/georef.safetensors");
-    let (network, mut gains) = load_network(weights, &candle_core::Device::Cpu).map_err(anyhow::Error::msg)?;
-    gains.align = BTreeMap::new();
     let priors = Priors::load_dir(&Priors::shipped_dir())?;
     let library = ModelLibrary::load(&ModelLibrary::default_dir())?;
     let cats = [Category::Camera, Category::Mug, Category::Laptop];
@@ -39,20 +38,11 @@ fn main() -> anyhow::Result<()> {
         }
         bank.insert(c, v);
     }
-    let refiner = GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains);
+    let refiner = probe::unaligned_refiner(priors)?;
     let (frames, _) = frames_with_truth(Path::new(&bag))?;
     let options = RefineOptions::default();
     // `POINTS=n`, `ITERATIONS=n` and `DECAY=f` probe cheaper fits.
-    let mut cfg = AlignConfig::default();
-    if let Ok(n) = std::env::var("POINTS") {
-        cfg.points = n.parse()?;
-    }
-    if let Ok(n) = std::env::var("ITERATIONS") {
-        cfg.iterations = n.parse()?;
-    }
-    if let Ok(f) = std::env::var("DECAY") {
-        cfg.kernel_decay = f.parse()?;
-    }
+    let cfg = probe::from_env(AlignConfig::default())?;
     println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size");
     for frame in &frames {
         let nets = refiner.refine_batch(&frame.camera, &frame.detections, &options);

@@ -279,10 +279,11 @@ pub fn own_shape(shapes: &[InstanceShape], size: &Vector3<f64>) -> Option<usize>
 /// instance shapes, leaving the detection's own instance out (a fit of the very model
 /// the cloud was rendered from says nothing of an instance the shapes do not hold); the
 /// best shape replaces the prior only when its cost is lower by a margin, the one of
-/// [`SHAPE_MARGINS`] whose best share fits best. The shapes are used when, at each variant's best share, they lower the mean truncated
-/// rotation error by more than twice its standard error; then the share in `0..=1` that
-/// minimises that error is chosen, ties going to the smaller share (an alignment that
-/// does not help is not run). Returns `gains` with the fitted shares and shape choices.
+/// [`SHAPE_MARGINS`] whose best share fits best. The shapes are used when, at each
+/// variant's best share, they lower the mean truncated rotation error by more than twice
+/// its standard error; then the share in `0..=1` that minimises that error is chosen,
+/// ties going to the smaller share (an alignment that does not help is not run). Returns
+/// `gains` with the fitted shares and shape choices.
 pub fn fit_alignment(
     refiner: GeoRefRefiner,
     frames: &[TruthFrame],
@@ -295,14 +296,8 @@ pub fn fit_alignment(
     let priors = refiner.priors();
     let align_cfg = AlignConfig::default();
     // Per category: the prior, then each instance shape.
-    let shapes: BTreeMap<Category, Vec<AlignPrior>> = Category::ALL
-        .iter()
-        .filter_map(|c| {
-            let mut list = vec![AlignPrior::new(priors.get(*c)?)];
-            list.extend(priors.shapes(*c).iter().map(|s| AlignPrior::new(&s.points)));
-            Some((*c, list))
-        })
-        .collect();
+    let shapes: BTreeMap<Category, Vec<AlignPrior>> =
+        Category::ALL.iter().filter_map(|c| Some((*c, AlignPrior::of_category(&priors, *c, true)?))).collect();
     // Each detection's sample with the prior's fit, and the prior's and the best other
     // shape's fits (for the margin) when the category has shapes.
     type Fits = (Option<Alignment>, Option<(usize, Alignment)>);
@@ -337,8 +332,7 @@ pub fn fit_alignment(
             continue;
         }
         let prior: Vec<Sample> = samples.iter().map(|(s, _)| s.clone()).collect();
-        let fit = fit_share(category, &prior, cfg);
-        let mut chosen = AlignFit { prior_vs_shapes: (fit.best, None), left_out: 0, ..fit.fit };
+        let ShareFit { fit: mut chosen, errors: prior_errors } = fit_share(category, &prior, cfg);
         // With the shapes: at each margin of the grid the detections' rotations, and the
         // margin whose best share fits best (ties to the smaller margin).
         let with_margin = |margin: f64| -> Option<Vec<Sample>> {
@@ -354,13 +348,13 @@ pub fn fit_alignment(
         let best_margin = SHAPE_MARGINS
             .iter()
             .filter_map(|m| Some((*m, fit_share(category, &with_margin(*m)?, cfg))))
-            .min_by(|a, b| a.1.best.total_cmp(&b.1.best).then(a.0.total_cmp(&b.0)));
+            .min_by(|a, b| a.1.fit.prior_vs_shapes.0.total_cmp(&b.1.fit.prior_vs_shapes.0).then(a.0.total_cmp(&b.0)));
         if let Some((margin, with)) = best_margin {
-            chosen.prior_vs_shapes.1 = Some(with.best);
+            chosen.prior_vs_shapes.1 = Some(with.fit.prior_vs_shapes.0);
             chosen.left_out = left_out.get(&category).copied().unwrap_or(0);
             // Each detection's error at either variant's best share: the shapes must win
             // by more than twice the standard error of the paired differences.
-            let d: Vec<f64> = fit.errors.iter().zip(&with.errors).map(|(p, w)| p - w).collect();
+            let d: Vec<f64> = prior_errors.iter().zip(&with.errors).map(|(p, w)| p - w).collect();
             if significant(&d) {
                 chosen = AlignFit { shapes: true, margin, prior_vs_shapes: chosen.prior_vs_shapes, left_out: chosen.left_out, ..with.fit };
             }
@@ -385,11 +379,11 @@ fn significant(d: &[f64]) -> bool {
     m > 2.0 * sd / n.sqrt()
 }
 
-/// A share's fit: the [`AlignFit`] (without shapes), the mean truncated error at the best
-/// share on the grid whether or not it is kept, and each detection's error there.
+/// A share's fit: the [`AlignFit`] (without shapes; its `prior_vs_shapes.0` is the mean
+/// truncated error at the best share on the grid, whether or not it is kept), and each
+/// detection's error at that share.
 struct ShareFit {
     fit: AlignFit,
-    best: f64,
     errors: Vec<f64>,
 }
 
@@ -437,7 +431,6 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> ShareFi
             prior_vs_shapes: (best.0, None),
             left_out: 0,
         },
-        best: best.0,
         errors: at_best,
     }
 }

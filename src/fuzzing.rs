@@ -170,14 +170,7 @@ pub fn align(data: &[u8]) {
     static PRIORS: std::sync::OnceLock<Vec<Vec<AlignPrior>>> = std::sync::OnceLock::new();
     let priors = PRIORS.get_or_init(|| {
         let p = crate::priors::Priors::load_dir(&crate::priors::Priors::shipped_dir()).expect("the shipped priors");
-        Category::ALL
-            .iter()
-            .map(|c| {
-                let mut list = vec![AlignPrior::new(p.get(*c).expect("a shipped prior"))];
-                list.extend(p.shapes(*c).iter().map(|s| AlignPrior::new(&s.points)));
-                list
-            })
-            .collect()
+        Category::ALL.iter().map(|c| AlignPrior::of_category(&p, *c, true).expect("a shipped prior")).collect()
     });
     let Some((&c, rest)) = data.split_first() else { return };
     if rest.len() < 36 {

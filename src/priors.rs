@@ -94,8 +94,8 @@ pub enum ShapeError {
     },
 }
 
-/// One entry of `shapes.json`: the REAL275 `instances.json` format (points normalized to
-/// the unit box diagonal, the tight box's metric size).
+/// One entry of `shapes.json`: an entry of REAL275's `instances.json` without its `split`
+/// (points normalized to the unit box diagonal, the metric size).
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ShapeEntry {
@@ -106,14 +106,14 @@ struct ShapeEntry {
 }
 
 /// A known instance of a category: its model's points in the unit box per axis (as a
-/// prior's: the size is twice the largest |coordinate| on each axis, so a mug's box is
-/// centred on its body, not on its handle) and its metric size, by which [`crate::calibrate`] recognises the instance
-/// in a bag's ground truth.
+/// prior's: the size is about twice the largest |coordinate| on each axis, so a mug's box
+/// is centred on its body, not on its handle) and its metric size, by which
+/// [`crate::calibrate`] recognises the instance in a bag's ground truth.
 #[derive(Debug, Clone, PartialEq)]
 pub struct InstanceShape {
     /// The instance's name.
     pub name: String,
-    /// Its tight box (metres).
+    /// Its size (metres), REAL275's `size_m`.
     pub size_m: Vector3<f64>,
     /// Its surface points, each axis divided by its size.
     pub points: Vec<Vector3<f32>>,

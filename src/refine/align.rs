@@ -24,6 +24,7 @@
 use super::gains::Gain;
 use super::sampling;
 use crate::geometry::Category;
+use crate::priors::Priors;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::synth::surface;
 use nalgebra::{Matrix3, Point3, Rotation3, SMatrix, SVector, Vector3};
@@ -132,8 +133,15 @@ pub fn chosen_fit(prior: Option<Alignment>, shape: Option<(usize, Alignment)>, m
     }
 }
 
+/// Of the fits of a category's shapes, each with its index (0: the prior), the one the
+/// alignment uses ([`chosen_fit`] of the prior's and the others' [`best_fit`]).
+pub fn chosen_among(fits: &[(usize, Option<Alignment>)], margin: f64) -> Option<(usize, Alignment)> {
+    let prior = fits.iter().find(|f| f.0 == 0).and_then(|f| f.1);
+    chosen_fit(prior, best_fit(fits.iter().filter(|f| f.0 > 0).copied()), margin)
+}
+
 /// [`aligned_rotation`] for the prior (`shapes[0]`) and each instance shape after it,
-/// keeping the [`chosen_fit`] with `margin`; the index is into `shapes`.
+/// keeping the [`chosen_among`] with `margin`; the index is into `shapes`.
 pub fn aligned_rotation_among(
     cfg: &AlignConfig,
     shapes: &[&AlignPrior],
@@ -143,9 +151,9 @@ pub fn aligned_rotation_among(
     translation: &Vector3<f64>,
     size: &Vector3<f64>,
 ) -> Option<(usize, Alignment)> {
-    let fit = |s: &AlignPrior| aligned_rotation(cfg, s, cloud, rotation, translation, size);
-    let prior = fit(shapes.first()?);
-    chosen_fit(prior, best_fit(shapes.iter().enumerate().skip(1).map(|(i, s)| (i, fit(s)))), margin)
+    let fits: Vec<(usize, Option<Alignment>)> =
+        shapes.iter().enumerate().map(|(i, s)| (i, aligned_rotation(cfg, s, cloud, rotation, translation, size))).collect();
+    chosen_among(&fits, margin)
 }
 
 /// A category prior (or an instance shape) prepared for the alignment: unit-box points,
@@ -161,6 +169,16 @@ pub struct AlignPrior {
 }
 
 impl AlignPrior {
+    /// The shapes the alignment fits for `category`: its prior, then, with `instances`,
+    /// each of its instance shapes (`None` without a prior).
+    pub fn of_category(priors: &Priors, category: Category, instances: bool) -> Option<Vec<AlignPrior>> {
+        let mut shapes = vec![AlignPrior::new(priors.get(category)?)];
+        if instances {
+            shapes.extend(priors.shapes(category).iter().map(|s| AlignPrior::new(&s.points)));
+        }
+        Some(shapes)
+    }
+
     /// Estimates the prior's normals and neighbour graph (once per prior).
     pub fn new(points: &[Vector3<f32>]) -> AlignPrior {
         let s = surface::estimate(points);
@@ -235,6 +253,9 @@ struct Pass<'a> {
     pp: f64,
     /// The inlier distance, squared.
     near2: f64,
+    /// Whether to count the inliers and sum the cost (the first and last iterations
+    /// report them).
+    tally: bool,
     dof: usize,
     scale: bool,
 }
@@ -249,9 +270,9 @@ struct Sums {
     sw: f64,
     swp: Vector3<f64>,
     swpp: Matrix3<f64>,
-    /// Points within the inlier distance of their match.
+    /// Points within the inlier distance of their match (when the pass tallies).
     near: usize,
-    /// Σ d² / (d² + σ²) at the inlier distance σ.
+    /// Σ d² / (d² + σ²) at the inlier distance σ (when the pass tallies).
     cost: f64,
 }
 
@@ -283,8 +304,10 @@ impl Pass<'_> {
                 walk(self.model, &prior.graph, &p, *m)
             };
             *m = j;
-            s.near += usize::from(d2 < self.near2);
-            s.cost += d2 / (d2 + self.near2);
+            if self.tally {
+                s.near += usize::from(d2 < self.near2);
+                s.cost += d2 / (d2 + self.near2);
+            }
             let mj = &self.model[j];
             let e = p - mj;
             let k2 = self.k2;
@@ -395,7 +418,8 @@ pub fn aligned_rotation(
             tree = Some(ImmutableKdTree::new_from_slice(&coords).ok()?);
         }
         let tree = tree.as_ref()?;
-        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, dof, scale: cfg.estimate_scale };
+        let tally = k == 0 || k + 1 == cfg.iterations;
+        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, tally, dof, scale: cfg.estimate_scale };
         let Sums { mut h, mut g, upper, sw, swp, swpp, near, cost } = at.sums(prior, &q, &mut matches);
         if k == 0 {
             inliers_before = near;

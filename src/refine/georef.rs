@@ -1,6 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
-use super::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, AlignConfig, AlignPrior};
+use super::align::{aligned_rotation, applied_rotation, chosen_among, AlignConfig, AlignPrior, Alignment};
 use super::fit::fit;
 use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
@@ -71,9 +71,9 @@ pub struct GeoRefRefiner {
     model: GeoRef,
     /// Behind a lock so that a running node can swap a prior through a shared refiner.
     priors: RwLock<Priors>,
-    /// The shapes the final alignment fits, estimated on first use: a category's prior
-    /// first, then its instance shapes.
-    align_priors: RwLock<BTreeMap<Category, Arc<Vec<AlignPrior>>>>,
+    /// The shapes the final alignment fits, estimated on first use, by category and
+    /// whether its instance shapes are fitted too: the prior first, then those.
+    align_priors: RwLock<BTreeMap<(Category, bool), Arc<Vec<AlignPrior>>>>,
     gains: StepGains,
     device: Device,
 }
@@ -116,7 +116,7 @@ impl GeoRefRefiner {
         // A prior file is a few kB: reading it under the lock stalls refinement briefly.
         let mut priors = self.priors.write().unwrap_or_else(|poisoned| poisoned.into_inner());
         priors.set(category, path)?;
-        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).remove(&category);
+        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).retain(|(c, _), _| *c != category);
         Ok(())
     }
 
@@ -129,19 +129,15 @@ impl GeoRefRefiner {
         Ok(())
     }
 
-    /// The alignment's view of `category`'s prior and then of its instance shapes (`None`
-    /// without a prior).
+    /// The alignment's view of `category`'s prior, and of its instance shapes when the
+    /// gains fit them (`None` without a prior).
     fn align_shapes(&self, category: Category) -> Option<Arc<Vec<AlignPrior>>> {
-        if let Some(p) = self.align_priors.read().unwrap_or_else(|poisoned| poisoned.into_inner()).get(&category) {
+        let key = (category, self.gains.align_shapes.contains_key(&category));
+        if let Some(p) = self.align_priors.read().unwrap_or_else(|poisoned| poisoned.into_inner()).get(&key) {
             return Some(p.clone());
         }
-        let shapes = {
-            let priors = self.read_priors();
-            let mut shapes = vec![AlignPrior::new(priors.get(category)?)];
-            shapes.extend(priors.shapes(category).iter().map(|s| AlignPrior::new(&s.points)));
-            Arc::new(shapes)
-        };
-        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(category, shapes.clone());
+        let shapes = Arc::new(AlignPrior::of_category(&self.read_priors(), key.0, key.1)?);
+        self.align_priors.write().unwrap_or_else(|poisoned| poisoned.into_inner()).insert(key, shapes.clone());
         Some(shapes)
     }
 
@@ -162,13 +158,10 @@ impl GeoRefRefiner {
             })
             .collect();
         // One task per (detection, shape): a frame's few detections would leave a worker idle.
-        let fits: Vec<(usize, usize, Option<super::align::Alignment>)> = jobs
+        let fits: Vec<(usize, usize, Option<Alignment>)> = jobs
             .iter()
             .enumerate()
-            .flat_map(|(j, (_, c, _, shapes))| {
-                let n = if self.gains.align_shapes.contains_key(c) { shapes.len() } else { 1 };
-                (0..n).map(move |k| (j, k))
-            })
+            .flat_map(|(j, (_, _, _, shapes))| (0..shapes.len()).map(move |k| (j, k)))
             .collect::<Vec<_>>()
             .into_par_iter()
             .map(|(j, k)| {
@@ -184,10 +177,9 @@ impl GeoRefRefiner {
             })
             .collect();
         for (j, (i, category, share, _)) in jobs.iter().enumerate() {
-            let mine = || fits.iter().filter(|f| f.0 == j);
-            let prior = mine().find(|f| f.1 == 0).and_then(|f| f.2);
+            let mine: Vec<(usize, Option<Alignment>)> = fits.iter().filter(|f| f.0 == j).map(|f| (f.1, f.2)).collect();
             let margin = self.gains.align_shapes.get(category).copied().unwrap_or(0.0);
-            let Some((_, a)) = chosen_fit(prior, best_fit(mine().filter(|f| f.1 > 0).map(|f| (f.1, f.2))), margin) else { continue };
+            let Some((_, a)) = chosen_among(&mine, margin) else { continue };
             if let Ok(traj) = &mut trajectories[*i] {
                 if let Some(last) = traj.poses.last_mut() {
                     last.rotation = applied_rotation(*category, &last.rotation, &a.rotation, *share);

@@ -1,0 +1,32 @@
+//! What the alignment probes (`align_probe`, `shapes_probe`) share: the shipped network
+//! with its step gains but without the final alignment, and the fit's settings changed
+//! from the environment.
+
+use georef::priors::Priors;
+use georef::refine::align::AlignConfig;
+use georef::refine::{load_network, GeoRefRefiner};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// The shipped model with its step gains and no final alignment, on `priors`.
+pub fn unaligned_refiner(priors: Priors) -> anyhow::Result<GeoRefRefiner> {
+    let weights = Path::new("config/models/georef.safetensors");
+    let (network, mut gains) = load_network(weights, &candle_core::Device::Cpu).map_err(anyhow::Error::msg)?;
+    gains.align = BTreeMap::new();
+    gains.align_shapes = BTreeMap::new();
+    Ok(GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains))
+}
+
+/// `cfg` with `POINTS=n`, `ITERATIONS=n` and `DECAY=f` from the environment, when set.
+pub fn from_env(mut cfg: AlignConfig) -> anyhow::Result<AlignConfig> {
+    if let Ok(n) = std::env::var("POINTS") {
+        cfg.points = n.parse()?;
+    }
+    if let Ok(n) = std::env::var("ITERATIONS") {
+        cfg.iterations = n.parse()?;
+    }
+    if let Ok(f) = std::env::var("DECAY") {
+        cfg.kernel_decay = f.parse()?;
+    }
+    Ok(cfg)
+}
