@@ -2,7 +2,10 @@
 //! with ground truth, fitted to the category's prior and to each REAL275 instance model of
 //! the category, train and test: one line per detection and shape (tab-separated) with the
 //! fit's rotation error, its cost (what chooses among shapes) and the truth's size (which
-//! names the instance), for the analysis in docs/training.md, "Session 20". The test
+//! names the instance), for the analysis in docs/training.md, "Session 20"; then the
+//! error at shares of the turn, the translation errors of the network and of the fitted
+//! centre, and the errors at a grid of swing and twist shares (swing 0, ½, ¾, 1, each with
+//! twist 0, ½, ¾, 1; "Session 21"). The test
 //! instances are there to measure how well the cost tells the right shape; the refiner
 //! only ever holds the train instances.
 //!
@@ -14,10 +17,10 @@ use georef::calibrate::frames_with_truth;
 use georef::eval::rotation_error_deg;
 use georef::geometry::Category;
 use georef::priors::Priors;
-use georef::refine::align::{aligned_rotation, AlignConfig, AlignPrior};
+use georef::refine::align::{aligned_rotation, applied_rotation, AlignConfig, AlignPrior};
 use georef::refine::{PoseRefiner, RefineOptions};
 use georef::synth::ModelLibrary;
-use nalgebra::Vector3;
+use nalgebra::{Rotation3, Vector3};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -43,7 +46,7 @@ fn main() -> anyhow::Result<()> {
     let options = RefineOptions::default();
     // `POINTS=n`, `ITERATIONS=n` and `DECAY=f` probe cheaper fits.
     let cfg = probe::from_env(AlignConfig::default())?;
-    println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size");
+    println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size\tin_before\terr_25\terr_50\terr_75\tt_net_cm\tt_fit_cm\tswing_twist");
     for frame in &frames {
         let nets = refiner.refine_batch(&frame.camera, &frame.detections, &options);
         for ((det, gt), net) in frame.detections.iter().zip(&frame.truth).zip(nets) {
@@ -56,7 +59,28 @@ fn main() -> anyhow::Result<()> {
             for (name, t) in templates {
                 let a = aligned_rotation(&cfg, t, &det.points, &last.rotation, &last.translation, &last.size);
                 match a {
-                    Some(a) => println!("{}\t{c}\t{}\t{:.3}\t{name}\t{:.3}\t{:.5}\t{:.4}\t{:.2}\t{:.5},{:.5},{:.5}", det.id, sym as u8, err(&last.rotation), err(&a.rotation), a.cost, a.inliers_after, a.turn_deg, gt.estimate.size.x, gt.estimate.size.y, gt.estimate.size.z),
+                    Some(a) => {
+                        let share = |s: f64| err(&applied_rotation(c, &last.rotation, &a.rotation, s));
+                        // The turn in the object's frame as swing (tilting y) · twist (about y).
+                        let turn = last.rotation.transpose() * a.rotation;
+                        let swing = Rotation3::rotation_between(&Vector3::y(), &(turn * Vector3::y())).unwrap_or_else(Rotation3::identity);
+                        let twist = Rotation3::from_matrix_unchecked(swing.inverse().into_inner() * turn);
+                        let split = |s: f64, t: f64| err(&(last.rotation * swing.powf(s).into_inner() * twist.powf(t).into_inner()));
+                        let t_err = |t: &Vector3<f64>| (t - gt.estimate.translation).norm() * 100.0;
+                        print!(
+                            "{}\t{c}\t{}\t{:.3}\t{name}\t{:.3}\t{:.5}\t{:.4}\t{:.2}\t{:.5},{:.5},{:.5}\t{:.4}\t{:.3}\t{:.3}\t{:.3}\t{:.3}\t{:.3}",
+                            det.id, sym as u8, err(&last.rotation), err(&a.rotation), a.cost, a.inliers_after, a.turn_deg,
+                            gt.estimate.size.x, gt.estimate.size.y, gt.estimate.size.z, a.inliers_before,
+                            share(0.25), share(0.5), share(0.75), t_err(&last.translation), t_err(&a.translation)
+                        );
+                        print!("\t");
+                        for swing in [0.0, 0.5, 0.75, 1.0] {
+                            for twist in [0.0, 0.5, 0.75, 1.0] {
+                                print!("{:.3},", split(swing, twist));
+                            }
+                        }
+                        println!();
+                    }
                     None => println!("{}\t{c}\t{}\t{:.3}\t{name}\tnan\tnan\tnan\tnan\t{:.5},{:.5},{:.5}", det.id, sym as u8, err(&last.rotation), gt.estimate.size.x, gt.estimate.size.y, gt.estimate.size.z),
                 }
             }

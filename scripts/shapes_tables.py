@@ -15,7 +15,9 @@ candidates and reports the share of detections within 5°, the mean error trunca
 true size, as `calibrate::own_shape` does) is left out, and the margins are those
 `georef calibrate` searches. `--choose-by` takes the probe's output of a cheaper fit for
 the train bags, in the same order (e.g. `ITERATIONS=10 DECAY=0.8`): the shape is chosen
-by its costs and scored with the full fit's errors.
+by its costs and scored with the full fit's errors. `--swing-twist` instead reports the
+fit the shipped gains choose at each share of its turn's swing (tilting the y axis) and
+twist (about it), "Session 21".
 """
 import argparse
 import collections
@@ -54,19 +56,52 @@ def own(index, category, size):
     return None
 
 
-def chosen(rows, names, margin, costs=None):
-    """The error of the fit the refiner would use: the best shape if its cost (from
-    `costs`, default `rows`) undercuts the prior's by `margin`, else the prior's; the
-    network's without a fit."""
+def chosen_name(rows, names, margin, costs=None):
+    """The shape whose fit the refiner would use: the best shape if its cost (from
+    `costs`, default `rows`) undercuts the prior's by `margin`, else the prior; None
+    without a fit."""
     costs = costs or rows
-    net = num(next(iter(rows.values()))["net"])
-    err = lambda n: net if math.isnan(num(rows[n]["err"])) else num(rows[n]["err"])
-    fitted = [n for n in names if not math.isnan(num(costs[n]["cost"]))]
+    fitted = [n for n in names if not math.isnan(num(costs[n]["cost"])) and not math.isnan(num(rows[n]["err"]))]
     shapes = [n for n in fitted if n != "prior"]
     best = min(shapes, key=lambda n: num(costs[n]["cost"])) if shapes else None
     if "prior" in fitted and (best is None or num(costs[best]["cost"]) >= num(costs["prior"]["cost"]) - margin):
-        return err("prior")
-    return err(best) if best else net
+        return "prior"
+    return best
+
+
+def chosen(rows, names, margin, costs=None):
+    """The error of the fit the refiner would use ([`chosen_name`]); the network's
+    without a fit."""
+    name = chosen_name(rows, names, margin, costs)
+    return num(rows[name]["err"]) if name else num(next(iter(rows.values()))["net"])
+
+
+# The probe's grid of (swing, twist) shares, in its column's order.
+GRID = [(s, t) for s in (0, 0.5, 0.75, 1) for t in (0, 0.5, 0.75, 1)]
+
+
+def swing_twist(train, tests, index, category, margin):
+    """Each grid point's errors of the fit the refiner uses (shapes with `margin` when
+    given, own instance left out on the train bags), train and test."""
+    def grid(d, own_left_out):
+        first = next(iter(d.values()))
+        names = ["prior"]
+        if margin is not None:
+            o = own(index, category, [float(x) for x in first["gt_size"].split(",")]) if own_left_out else None
+            names += [n for n in d if n.startswith("train:") and n != o]
+        name = chosen_name(d, names, margin or 0.0)
+        if name is None:
+            return [num(first["net"])] * len(GRID), None
+        row = d[name]
+        return [float(x) for x in row["swing_twist"].strip(",").split(",")], (num(row["t_net_cm"]), num(row["t_fit_cm"]))
+    return [grid(d, True) for d in train], [grid(d, False) for d in tests]
+
+
+def centres(pairs):
+    """Within 2 cm / mean error truncated at 5 cm, of the network's centre and the fit's."""
+    t = [p for p in pairs if p is not None]
+    return "  ".join(f"{label} {100 * sum(p[i] < 2 for p in t) / len(t):5.1f} % / {sum(min(p[i], 5) for p in t) / len(t):4.2f} cm"
+                     for i, label in ((0, "network"), (1, "fitted centre")))
 
 
 def summary(errors):
@@ -80,9 +115,24 @@ def main():
     ap.add_argument("--train", nargs="+", required=True)
     ap.add_argument("--test", nargs="+", required=True)
     ap.add_argument("--choose-by", nargs="+", default=None)
+    ap.add_argument("--swing-twist", action="store_true",
+                    help="the shares of the swing and the twist (docs/training.md, \"Session 21\") instead")
     args = ap.parse_args()
     index = json.load(open(INDEX))
     train, test = detections(args.train), detections(args.test)
+    if args.swing_twist:
+        # The shipped choice of fit: the margins of config/models/georef.steps.json.
+        steps = json.load(open(INDEX.parent.parent.parent / "models/georef.steps.json"))
+        print("within 5° / mean error truncated at 20° / beyond 15°, at shares of the fitted turn's swing and twist")
+        for category in CATEGORIES:
+            margin = steps.get("align_shapes", {}).get(category)
+            of = lambda ds: [d for d in ds if next(iter(d.values()))["category"] == category]
+            tr, te = swing_twist(of(train), of(test), index, category, margin)
+            print(f"## {category} ({'prior' if margin is None else f'shapes, margin {margin}'})")
+            for k, (sw, tw) in enumerate(GRID):
+                print(f"  swing {sw:<4} twist {tw:<4}  train {summary([g[k] for g, _ in tr])}  test {summary([g[k] for g, _ in te])}")
+            print(f"  translation: train {centres([c for _, c in tr])}; test {centres([c for _, c in te])}")
+        return
     cheap = detections(args.choose_by) if args.choose_by else None
     print("within 5° / mean error truncated at 20° / beyond 15°, whole turn")
     for category in CATEGORIES:

@@ -103,6 +103,8 @@ pub struct Alignment {
     pub turn_deg: f64,
     /// How far the fit moved the centre (metres); the alignment does not apply it.
     pub shift_m: f64,
+    /// The fitted centre (camera frame): where the shape's box centre lies at the fit.
+    pub translation: Vector3<f64>,
     /// Share of the points within [`AlignConfig::kernel_min_m`] of the prior at the
     /// network's estimate.
     pub inliers_before: f64,
@@ -481,6 +483,7 @@ pub fn aligned_rotation(
         rotation: out,
         turn_deg: angle,
         shift_m: ta.norm(),
+        translation: translation - out * ta,
         inliers_before: inliers_before as f64 / n,
         inliers_after: inliers_after as f64 / n,
         cost: last_cost / n,
