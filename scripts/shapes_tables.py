@@ -25,6 +25,7 @@ import csv
 import json
 import math
 import pathlib
+import statistics
 
 INDEX = pathlib.Path(__file__).resolve().parent.parent / "config/priors/shapes/shapes.json"
 MARGINS = [0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05]
@@ -132,6 +133,17 @@ def main():
             for k, (sw, tw) in enumerate(GRID):
                 print(f"  swing {sw:<4} twist {tw:<4}  train {summary([g[k] for g, _ in tr])}  test {summary([g[k] for g, _ in te])}")
             print(f"  translation: train {centres([c for _, c in tr])}; test {centres([c for _, c in te])}")
+            # By instance (true size): within 5° with the fit's swing and twist, with the
+            # network's swing and the fit's twist, and the prior's mean cost.
+            for split, ds, gs in (("train", of(train), tr), ("test", of(test), te)):
+                by = collections.defaultdict(list)
+                for d, (g, _) in zip(ds, gs):
+                    first = next(iter(d.values()))
+                    by[first["gt_size"]].append((g, num(d["prior"]["cost"])))
+                for size, v in sorted(by.items()):
+                    n, k11, k01 = len(v), GRID.index((1, 1)), GRID.index((0, 1))
+                    print(f"  {split:5} instance {size}: n {n:3}, within 5° at 1/1 {100 * sum(g[k11] < 5 for g, _ in v) / n:5.1f} %,"
+                          f" at 0/1 {100 * sum(g[k01] < 5 for g, _ in v) / n:5.1f} %, prior's mean cost {statistics.fmean(c for _, c in v if not math.isnan(c)):.3f}")
         return
     cheap = detections(args.choose_by) if args.choose_by else None
     print("within 5° / mean error truncated at 20° / beyond 15°, whole turn")
