@@ -161,7 +161,7 @@ pub fn track(data: &[u8]) {
 /// prior, and, when the category byte's high bit is set, the choice among the prior and
 /// the category's shipped instance shapes
 /// ([`crate::refine::align::aligned_rotation_among`]): a rotation it returns must be
-/// finite and proper, its statistics finite, its cost within 0..=1.
+/// finite and proper, its statistics and fitted centre finite, its cost within 0..=1.
 pub fn align(data: &[u8]) {
     use crate::geometry::Category;
     use crate::refine::align::{aligned_rotation, aligned_rotation_among, AlignConfig, AlignPrior, Alignment};
@@ -191,7 +191,10 @@ pub fn align(data: &[u8]) {
     let (t, s) = (Vector3::new(v[3], v[4], v[5]), Vector3::new(v[6], v[7], v[8]));
     let check = |a: &Alignment| {
         let r = a.rotation;
-        assert!([a.turn_deg, a.shift_m, a.inliers_before, a.inliers_after].iter().all(|x| x.is_finite()), "a statistic that is not finite: {a:?}");
+        assert!(
+            [a.turn_deg, a.shift_m, a.inliers_before, a.inliers_after].iter().chain(a.translation.iter()).all(|x| x.is_finite()),
+            "a statistic that is not finite: {a:?}"
+        );
         assert!((0.0..=1.0).contains(&a.cost), "a cost outside 0..=1: {a:?}");
         assert!(r.iter().all(|x| x.is_finite()), "a rotation that is not finite: {r}");
         assert!((r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6 && r.determinant() > 0.0, "not a rotation: {r}");

@@ -476,14 +476,16 @@ pub fn aligned_rotation(
         kernel = (kernel * cfg.kernel_decay).max(cfg.kernel_min_m);
     }
     // o = R q + t and model ≈ ra q + ta, so the model's axes are R raᵀ in the camera frame.
+    // The object's centre, at the model's origin, is q = −raᵀ ta.
     let out = rotation * ra.transpose();
+    let centre = translation - out * ta;
     let angle = Rotation3::from_matrix_unchecked(ra).angle().to_degrees();
     let n = q.len() as f64;
-    (out.iter().all(|v| v.is_finite()) && angle <= cfg.max_turn_deg).then_some(Alignment {
+    (out.iter().chain(centre.iter()).all(|v| v.is_finite()) && angle <= cfg.max_turn_deg).then_some(Alignment {
         rotation: out,
         turn_deg: angle,
         shift_m: ta.norm(),
-        translation: translation - out * ta,
+        translation: centre,
         inliers_before: inliers_before as f64 / n,
         inliers_after: inliers_after as f64 / n,
         cost: last_cost / n,
@@ -536,11 +538,12 @@ mod tests {
         let observed = front_half(&unit, &truth, &size, &t);
         // The estimate: 9° off about the axis, its centre 5 mm off.
         let start = turn(Vector3::y(), 9.0) * truth;
-        let r = aligned_rotation(&AlignConfig::default(), &prior, &observed, &start, &(t + Vector3::new(0.005, 0.0, 0.0)), &size)
-            .expect("a fit")
-            .rotation;
-        let err = Rotation3::from_matrix_unchecked(r.transpose() * truth).angle().to_degrees();
+        let fit = aligned_rotation(&AlignConfig::default(), &prior, &observed, &start, &(t + Vector3::new(0.005, 0.0, 0.0)), &size)
+            .expect("a fit");
+        let err = Rotation3::from_matrix_unchecked(fit.rotation.transpose() * truth).angle().to_degrees();
         assert!(err < 1.5, "{err}° from the truth (started 9° off)");
+        let off = (fit.translation - t).norm();
+        assert!(off < 2e-3, "the fitted centre is {off} m from the truth (started 5 mm off)");
     }
 
     #[test]
