@@ -1,8 +1,9 @@
 //! What the final alignment costs per detection (`refine::align`): the objects of the
 //! first frames of `bags/bench.mcap`, aligned from their ground-truth pose turned by 6°
 //! and moved by 1 cm (about where the network's last step leaves them). Each sample
-//! aligns eight objects. The fit at the network's size (no scale) is timed beside the
-//! default for the A/B of session 19.
+//! aligns eight objects with the category's settings (`AlignConfig::of_category`). The
+//! fit at the network's size (no scale) is timed beside it for the A/B of session 19, and
+//! the mugs' fit without the taper for session 21's.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use georef::calibrate::frames_with_truth;
@@ -16,7 +17,6 @@ fn bench(c: &mut Criterion) {
     let bag = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/bags/bench.mcap"));
     let (frames, _) = frames_with_truth(bag).expect("bags/bench.mcap");
     let priors = Priors::load_dir(&Priors::shipped_dir()).expect("the shipped priors");
-    let configs = [("", AlignConfig::default()), (", fixed size", AlignConfig { estimate_scale: false, ..AlignConfig::default() })];
     let off = Rotation3::from_axis_angle(&Vector3::y_axis(), 6f64.to_radians()).into_inner();
     for category in [Category::Mug, Category::Laptop, Category::Bottle] {
         let prior = AlignPrior::new(priors.get(category).expect("a prior"));
@@ -27,6 +27,10 @@ fn bench(c: &mut Criterion) {
             .take(8)
             .map(|(d, t)| (d.points.clone(), t.estimate))
             .collect();
+        let mut configs = vec![("", AlignConfig::of_category(category)), (", fixed size", AlignConfig { estimate_scale: false, ..AlignConfig::default() })];
+        if category == Category::Mug {
+            configs.push((", no taper", AlignConfig::default()));
+        }
         for (label, cfg) in &configs {
             c.bench_function(&format!("align 8 {category}s{label}"), |b| {
                 b.iter(|| {

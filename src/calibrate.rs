@@ -294,7 +294,6 @@ pub fn fit_alignment(
     let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), ..gains.clone() };
     let refiner = refiner.with_step_gains(plain.clone());
     let priors = refiner.priors();
-    let align_cfg = AlignConfig::default();
     // Per category: the prior, then each instance shape.
     let shapes: BTreeMap<Category, Vec<AlignPrior>> =
         Category::ALL.iter().filter_map(|c| Some((*c, AlignPrior::of_category(&priors, *c, true)?))).collect();
@@ -309,6 +308,7 @@ pub fn fit_alignment(
             let Ok(r) = r else { continue };
             let (Some(before), Some(list)) = (r.trajectory.last().copied(), shapes.get(&r.category)) else { continue };
             let category = r.category;
+            let align_cfg = AlignConfig::of_category(category);
             let fit = |s: &AlignPrior| aligned_rotation(&align_cfg, s, &det.points, &before.rotation, &before.translation, &before.size);
             let prior = fit(&list[0]);
             let after = PoseEstimate { rotation: prior.map_or(before.rotation, |a| a.rotation), ..before };

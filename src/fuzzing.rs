@@ -158,7 +158,7 @@ pub fn track(data: &[u8]) {
 /// translation; size) and an object cloud (f32 x, y, z to the end, at most
 /// `TRACK_FUZZ_POINTS`), and runs the final alignment
 /// ([`crate::refine::align::aligned_rotation`]) from that estimate with the shipped
-/// prior, and, when the category byte's high bit is set, the choice among the prior and
+/// prior and the category's settings (a mug's fits the taper), and, when the category byte's high bit is set, the choice among the prior and
 /// the category's shipped instance shapes
 /// ([`crate::refine::align::aligned_rotation_among`]): a rotation it returns must be
 /// finite and proper, its statistics and fitted centre finite, its cost within 0..=1.
@@ -187,7 +187,9 @@ pub fn align(data: &[u8]) {
         .take(TRACK_FUZZ_POINTS)
         .map(|p| Point3::new(f(&p[0..4]) as f32, f(&p[4..8]) as f32, f(&p[8..12]) as f32))
         .collect();
-    let shapes = &priors[(c & 0x7f) as usize % priors.len()];
+    // The priors are in `Category::ALL`'s order.
+    let k = (c & 0x7f) as usize % priors.len();
+    let shapes = &priors[k];
     let (t, s) = (Vector3::new(v[3], v[4], v[5]), Vector3::new(v[6], v[7], v[8]));
     let check = |a: &Alignment| {
         let r = a.rotation;
@@ -199,7 +201,7 @@ pub fn align(data: &[u8]) {
         assert!(r.iter().all(|x| x.is_finite()), "a rotation that is not finite: {r}");
         assert!((r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6 && r.determinant() > 0.0, "not a rotation: {r}");
     };
-    let cfg = AlignConfig::default();
+    let cfg = AlignConfig::of_category(Category::ALL[k]);
     if c & 0x80 == 0 {
         if let Some(a) = aligned_rotation(&cfg, &shapes[0], &cloud, &rotation, &t, &s) {
             check(&a);

@@ -17,7 +17,8 @@ pub fn unaligned_refiner(priors: Priors) -> anyhow::Result<GeoRefRefiner> {
     Ok(GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains))
 }
 
-/// `cfg` with `POINTS=n`, `ITERATIONS=n` and `DECAY=f` from the environment, when set.
+/// `cfg` with `POINTS=n`, `ITERATIONS=n`, `DECAY=f`, `TAPER=1` and `TAPER_PRIOR=w` from
+/// the environment, when set.
 pub fn from_env(mut cfg: AlignConfig) -> anyhow::Result<AlignConfig> {
     if let Ok(n) = std::env::var("POINTS") {
         cfg.points = n.parse()?;
@@ -27,6 +28,12 @@ pub fn from_env(mut cfg: AlignConfig) -> anyhow::Result<AlignConfig> {
     }
     if let Ok(f) = std::env::var("DECAY") {
         cfg.kernel_decay = f.parse()?;
+    }
+    if let Ok(b) = std::env::var("TAPER") {
+        cfg.taper = b == "1";
+    }
+    if let Ok(w) = std::env::var("TAPER_PRIOR") {
+        cfg.taper_prior = w.parse()?;
     }
     Ok(cfg)
 }

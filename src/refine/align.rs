@@ -8,8 +8,8 @@
 //! is worse than the network's. The alignment therefore keeps the network's translation
 //! and size and takes only the fitted rotation; how much of the fitted turn a category
 //! applies is a share fitted on bags of training instances ([`crate::calibrate`]): nearly
-//! all of it for cans and laptops, three quarters for mugs, seven tenths for cameras,
-//! none for bottles and bowls. For the bodies of revolution only the tilt of the axis is
+//! all of it for cans and laptops, 0.86 for mugs, 0.78 for cameras, none for bottles and
+//! bowls. For the bodies of revolution only the tilt of the axis is
 //! applied: their points say nothing about a turn about it.
 //!
 //! The fit is a robust ICP of the observed points onto the prior, in the object's frame
@@ -20,6 +20,7 @@
 //! must be free: held at the network's centre, the rotation absorbs the centre's error
 //! and a mug's turn is found half as often. So must the scale: an instance is not the
 //! mean shape, and held at one size the prior's walls sit off the points and tilt the fit.
+//! For the same reason a mug's fit also fits a taper ([`AlignConfig::taper`]).
 
 use super::gains::Gain;
 use super::sampling;
@@ -61,9 +62,24 @@ pub struct AlignConfig {
     /// Weight of the pull of the log-scale towards the network's size, per point and
     /// relative to |s|² (the ICP baseline's).
     pub scale_prior: f64,
+    /// Fit a taper of the prior too (with the scale): its x and z widths grow linearly
+    /// with height, by a factor 1 + τ·y over the unit box. A mug's body that widens
+    /// towards its rim, fitted by an untapered mean shape from one side, tilts the fitted
+    /// axis by about the taper's angle (docs/training.md, "Session 21").
+    pub taper: bool,
+    /// Weight of the pull of the taper towards 0, per point and relative to |s|².
+    pub taper_prior: f64,
     /// A fitted turn larger than this (degrees) is not used: it converged to another
     /// part of the shape, not to a correction of the network's estimate.
     pub max_turn_deg: f64,
+}
+
+impl AlignConfig {
+    /// The settings a category's alignment uses: the defaults, with the taper fitted for
+    /// mugs, whose bodies widen towards the rim by 1–15° (the REAL275 models).
+    pub fn of_category(category: Category) -> AlignConfig {
+        AlignConfig { taper: category == Category::Mug, ..AlignConfig::default() }
+    }
 }
 
 impl Default for AlignConfig {
@@ -79,10 +95,16 @@ impl Default for AlignConfig {
             damping: 1e-6,
             estimate_scale: true,
             scale_prior: 0.001,
+            taper: false,
+            taper_prior: 0.001,
             max_turn_deg: 45.0,
         }
     }
 }
+
+/// The largest taper fitted ([`AlignConfig::taper`]): the widths at the unit box's top
+/// and bottom differ by at most this factor of the middle's.
+const MAX_TAPER: f64 = 1.0;
 
 /// Neighbours per prior point in [`AlignPrior`]'s graph.
 const GRAPH_K: usize = 12;
@@ -260,14 +282,42 @@ struct Pass<'a> {
     tally: bool,
     dof: usize,
     scale: bool,
+    /// The prior's size at the current scale, when the taper is fitted.
+    taper: Option<Vector3<f64>>,
+}
+
+/// The fit's unknowns: the turn (3), the shift (3), the log-scale per axis (3) and the
+/// taper (1).
+const DOF: usize = 10;
+
+/// How a unit-box prior point moves with the taper τ at the prior's size `scaled`
+/// (∂m/∂τ of [`shaped`]).
+fn taper_direction(p: &Vector3<f64>, scaled: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(scaled.x * p.x * p.y, 0.0, scaled.z * p.z * p.y)
+}
+
+/// A unit-box prior point at size `scaled` and taper `tau`.
+fn shaped(p: &Vector3<f64>, scaled: &Vector3<f64>, tau: f64) -> Vector3<f64> {
+    let widen = 1.0 + tau * p.y;
+    Vector3::new(scaled.x * p.x * widen, scaled.y * p.y, scaled.z * p.z * widen)
+}
+
+/// A unit-box normal `n` at point `p` after [`shaped`]: J⁻ᵀ n for the map's Jacobian J
+/// (its y column holds the taper's shear), normalised.
+fn shaped_normal(n: &Vector3<f64>, p: &Vector3<f64>, scaled: &Vector3<f64>, tau: f64) -> Vector3<f64> {
+    let widen = 1.0 + tau * p.y;
+    let x = n.x / (scaled.x * widen);
+    let z = n.z / (scaled.z * widen);
+    let y = (n.y - scaled.x * p.x * tau * x - scaled.z * p.z * tau * z) / scaled.y;
+    Vector3::new(x, y, z).try_normalize(1e-12).unwrap_or_else(Vector3::z)
 }
 
 /// One iteration's sums of the normal equations.
 struct Sums {
-    h: SMatrix<f64, 9, 9>,
-    g: SVector<f64, 9>,
+    h: SMatrix<f64, DOF, DOF>,
+    g: SVector<f64, DOF>,
     /// The point-to-plane terms' upper triangle (row by row).
-    upper: [f64; 45],
+    upper: [f64; DOF * (DOF + 1) / 2],
     /// The point-to-point terms' weights, weighted points and weighted outer products.
     sw: f64,
     swp: Vector3<f64>,
@@ -283,7 +333,7 @@ impl Default for Sums {
         Sums {
             h: SMatrix::zeros(),
             g: SVector::zeros(),
-            upper: [0.0; 45],
+            upper: [0.0; DOF * (DOF + 1) / 2],
             sw: 0.0,
             swp: Vector3::zeros(),
             swpp: Matrix3::zeros(),
@@ -318,7 +368,8 @@ impl Pass<'_> {
             // and by −dir_a·m_a under a change of axis a's log-scale.
             let n = &self.normals[j];
             let pn = p.cross(n);
-            let jac = [pn.x, pn.y, pn.z, n.x, n.y, n.z, -n.x * mj.x, -n.y * mj.y, -n.z * mj.z];
+            let tj = self.taper.map_or_else(Vector3::zeros, |scaled| taper_direction(&prior.points[j], &scaled));
+            let jac = [pn.x, pn.y, pn.z, n.x, n.y, n.z, -n.x * mj.x, -n.y * mj.y, -n.z * mj.z, -n.dot(&tj)];
             let r = w * n.dot(&e);
             let mut t = 0;
             for a in 0..self.dof {
@@ -349,7 +400,19 @@ impl Pass<'_> {
                     s.h[(3 + d, 6 + d)] += c;
                     s.h[(6 + d, 6 + d)] += wp * mj[d] * mj[d];
                     s.g[6 + d] += c * e[d];
+                    // Axis d's residual moves by −t_d under the taper.
+                    s.h[(6 + d, 9)] += wp * mj[d] * tj[d];
                 }
+            }
+            if self.taper.is_some() {
+                // Σ_d t_d (p × d) = p × t.
+                let pt = p.cross(&tj);
+                for i in 0..3 {
+                    s.h[(i, 9)] -= wp * pt[i];
+                    s.h[(3 + i, 9)] -= wp * tj[i];
+                }
+                s.h[(9, 9)] += wp * tj.norm_squared();
+                s.g[9] -= wp * tj.dot(&e);
             }
         }
         s
@@ -395,14 +458,21 @@ pub fn aligned_rotation(
     let mut ra = Matrix3::identity();
     let mut ta = Vector3::zeros();
     let mut log_scale = Vector3::<f64>::zeros();
+    let mut tau = 0.0;
+    let taper = cfg.estimate_scale && cfg.taper;
     // The prior at the current scale: set here, and after each step when the scale is fitted.
     let mut model: Vec<Vector3<f64>> = prior.points.iter().map(|p| p.component_mul(size)).collect();
     let mut normals: Vec<Vector3<f64>> = Vec::with_capacity(prior.points.len());
     let mut tree = None;
-    let dof = if cfg.estimate_scale { 9 } else { 6 };
+    let dof = match (cfg.estimate_scale, taper) {
+        (false, _) => 6,
+        (true, false) => 9,
+        (true, true) => DOF,
+    };
     // The pull of the scale towards the network's size, relative to the data terms'
     // curvature (points × |s|²), as the ICP baseline weighs it.
     let scale_pull = cfg.scale_prior * q.len() as f64 * size.norm_squared();
+    let taper_pull = cfg.taper_prior * q.len() as f64 * size.norm_squared();
     let mut kernel = (cfg.kernel_start * size.norm()).max(cfg.kernel_min_m);
     let last = cfg.iterations.max(2) as f64 - 1.0;
     let near2 = cfg.kernel_min_m * cfg.kernel_min_m;
@@ -415,13 +485,14 @@ pub fn aligned_rotation(
         if k == 0 || (cfg.estimate_scale && exact) {
             let scaled = size.component_mul(&log_scale.map(f64::exp));
             normals.clear();
-            normals.extend(prior.normals.iter().map(|n| n.component_div(&scaled).try_normalize(1e-12).unwrap_or_else(Vector3::z)));
+            normals.extend(prior.normals.iter().zip(&prior.points).map(|(n, p)| shaped_normal(n, p, &scaled, tau)));
             let coords: Vec<[f64; 3]> = model.iter().map(|m| [m.x, m.y, m.z]).collect();
             tree = Some(ImmutableKdTree::new_from_slice(&coords).ok()?);
         }
         let tree = tree.as_ref()?;
         let tally = k == 0 || k + 1 == cfg.iterations;
-        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, tally, dof, scale: cfg.estimate_scale };
+        let scaled = taper.then(|| size.component_mul(&log_scale.map(f64::exp)));
+        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, tally, dof, scale: cfg.estimate_scale, taper: scaled };
         let Sums { mut h, mut g, upper, sw, swp, swpp, near, cost } = at.sums(prior, &q, &mut matches);
         if k == 0 {
             inliers_before = near;
@@ -448,15 +519,23 @@ pub fn aligned_rotation(
                 h[(b, a)] = h[(a, b)];
             }
         }
-        let delta: SVector<f64, 9> = if cfg.estimate_scale {
+        let delta: SVector<f64, DOF> = if cfg.estimate_scale {
             for d in 0..3 {
                 h[(6 + d, 6 + d)] += scale_pull;
                 g[6 + d] += scale_pull * log_scale[d];
             }
+            if taper {
+                h[(9, 9)] += taper_pull;
+                g[9] += taper_pull * tau;
+            } else {
+                // An unknown that nothing moves: its step is 0.
+                h[(9, 9)] = 1.0;
+                g[9] = 0.0;
+            }
             -h.cholesky()?.solve(&g)
         } else {
             let d6 = -h.fixed_view::<6, 6>(0, 0).into_owned().cholesky()?.solve(&g.fixed_rows::<6>(0).into_owned());
-            SVector::<f64, 9>::from_iterator(d6.iter().copied().chain([0.0; 3]))
+            SVector::<f64, DOF>::from_iterator(d6.iter().copied().chain([0.0; DOF - 6]))
         };
         if !delta.iter().all(|d| d.is_finite()) {
             // Huge or degenerate coordinates: no fit, rather than a k-d tree query at NaN.
@@ -466,11 +545,13 @@ pub fn aligned_rotation(
         ra = turn * ra;
         ta = turn * ta + Vector3::new(delta[3], delta[4], delta[5]);
         log_scale += Vector3::new(delta[6], delta[7], delta[8]);
+        // A taper past ±1 would turn the prior's bottom or rim inside out.
+        tau = (tau + delta[9]).clamp(-MAX_TAPER, MAX_TAPER);
         if cfg.estimate_scale {
             // The walk and the next rebuild of the tree need the model at the new scale.
             let scaled = size.component_mul(&log_scale.map(f64::exp));
             for (m, p) in model.iter_mut().zip(&prior.points) {
-                *m = p.component_mul(&scaled);
+                *m = shaped(p, &scaled, tau);
             }
         }
         kernel = (kernel * cfg.kernel_decay).max(cfg.kernel_min_m);
@@ -565,6 +646,31 @@ mod tests {
         let rigid = error(&AlignConfig { estimate_scale: false, ..AlignConfig::default() });
         assert!(scaled < 3.0, "{scaled}° from the truth with the scale fitted (started 10° off)");
         assert!(rigid > 2.0 * scaled, "held at the wrong size the fit is {rigid}° off, fitting the scale {scaled}°");
+    }
+
+    #[test]
+    fn a_body_that_widens_to_its_rim_is_not_tilted_when_the_taper_is_fitted() {
+        // The instance's body widens by 40 % from bottom to rim (a flower-pot mug); the
+        // prior is straight. Seen from one side, the straight prior
+        // leans its axis towards the visible wall; fitting the taper keeps it upright.
+        let unit = shape();
+        let tapered: Vec<Vector3<f32>> =
+            unit.iter().map(|p| if p.x <= 0.3 { Vector3::new(p.x * (1.0 + 0.4 * p.y), p.y, p.z * (1.0 + 0.4 * p.y)) } else { *p }).collect();
+        let prior = AlignPrior::new(&unit);
+        let size = Vector3::new(0.12, 0.1, 0.12);
+        let truth = turn(Vector3::new(0.1, 1.0, 0.3), 35.0);
+        let t = Vector3::new(0.03, 0.02, 0.7);
+        let observed = front_half(&tapered, &truth, &size, &t);
+        let start = turn(Vector3::new(1.0, 0.2, 0.0), 4.0) * turn(Vector3::y(), 8.0) * truth;
+        let tilt = |cfg: &AlignConfig| {
+            let r = aligned_rotation(cfg, &prior, &observed, &start, &t, &size).expect("a fit").rotation;
+            ((r * Vector3::y()).dot(&(truth * Vector3::y()))).clamp(-1.0, 1.0).acos().to_degrees()
+        };
+        let straight = tilt(&AlignConfig::default());
+        let fitted = tilt(&AlignConfig::of_category(Category::Mug));
+        // The pull towards no taper keeps a little of the lean (9.2° → 2.3° here).
+        assert!(fitted < 3.0, "the axis is {fitted}° off with the taper fitted (started 4° off)");
+        assert!(straight > 3.0 * fitted, "without the taper the axis is {straight}° off, with it {fitted}°");
     }
 
     #[test]

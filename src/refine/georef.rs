@@ -146,7 +146,6 @@ impl GeoRefRefiner {
     /// gains say so, to each of its instance shapes, keeping the best fit; detections of
     /// other categories, or whose points give no fit, keep the network's rotation.
     fn align_last(&self, trajectories: &mut [Result<SampledTrajectory, RefineError>], clouds: &[&[Point3<f32>]], categories: &[Option<Category>]) {
-        let cfg = AlignConfig::default();
         let jobs: Vec<(usize, Category, f64, Arc<Vec<AlignPrior>>)> = categories
             .iter()
             .enumerate()
@@ -165,11 +164,11 @@ impl GeoRefRefiner {
             .collect::<Vec<_>>()
             .into_par_iter()
             .map(|(j, k)| {
-                let (i, _, _, shapes) = &jobs[j];
+                let (i, category, _, shapes) = &jobs[j];
                 let fit = match &trajectories[*i] {
                     Ok(traj) => {
                         let last = traj.poses.last().expect("a trajectory starts with its initial pose");
-                        aligned_rotation(&cfg, &shapes[k], clouds[*i], &last.rotation, &last.translation, &last.size)
+                        aligned_rotation(&AlignConfig::of_category(*category), &shapes[k], clouds[*i], &last.rotation, &last.translation, &last.size)
                     }
                     Err(_) => None,
                 };
