@@ -158,9 +158,9 @@ pub fn track(data: &[u8]) {
 /// translation; size) and an object cloud (f32 x, y, z to the end, at most
 /// `TRACK_FUZZ_POINTS`), and runs the final alignment
 /// ([`crate::refine::align::aligned_rotation`]) from that estimate with the shipped
-/// prior and the category's settings (a mug's fits the taper), and, when the category byte's high bit is set, the choice among the prior and
-/// the category's shipped instance shapes
-/// ([`crate::refine::align::aligned_rotation_among`]): a rotation it returns must be
+/// prior and the category's settings (a mug's fits the taper), and, when the category
+/// byte's high bit is set, the choice among the prior and the category's shipped instance
+/// shapes ([`crate::refine::align::aligned_rotation_among`]): a rotation it returns must be
 /// finite and proper, its statistics and fitted centre finite, its cost within 0..=1.
 pub fn align(data: &[u8]) {
     use crate::geometry::Category;

@@ -400,16 +400,15 @@ impl Pass<'_> {
                     s.h[(3 + d, 6 + d)] += c;
                     s.h[(6 + d, 6 + d)] += wp * mj[d] * mj[d];
                     s.g[6 + d] += c * e[d];
-                    // Axis d's residual moves by −t_d under the taper.
-                    s.h[(6 + d, 9)] += wp * mj[d] * tj[d];
                 }
             }
             if self.taper.is_some() {
-                // Σ_d t_d (p × d) = p × t.
+                // Axis d's residual moves by −t_d under the taper; Σ_d t_d (p × d) = p × t.
                 let pt = p.cross(&tj);
                 for i in 0..3 {
                     s.h[(i, 9)] -= wp * pt[i];
                     s.h[(3 + i, 9)] -= wp * tj[i];
+                    s.h[(6 + i, 9)] += wp * mj[i] * tj[i];
                 }
                 s.h[(9, 9)] += wp * tj.norm_squared();
                 s.g[9] -= wp * tj.dot(&e);
@@ -458,6 +457,8 @@ pub fn aligned_rotation(
     let mut ra = Matrix3::identity();
     let mut ta = Vector3::zeros();
     let mut log_scale = Vector3::<f64>::zeros();
+    // The prior's size at the current log-scale.
+    let mut scaled = *size;
     let mut tau = 0.0;
     let taper = cfg.estimate_scale && cfg.taper;
     // The prior at the current scale: set here, and after each step when the scale is fitted.
@@ -483,7 +484,6 @@ pub fn aligned_rotation(
         let k2 = kernel * kernel;
         let exact = k % EXACT_EVERY == 0;
         if k == 0 || (cfg.estimate_scale && exact) {
-            let scaled = size.component_mul(&log_scale.map(f64::exp));
             normals.clear();
             normals.extend(prior.normals.iter().zip(&prior.points).map(|(n, p)| shaped_normal(n, p, &scaled, tau)));
             let coords: Vec<[f64; 3]> = model.iter().map(|m| [m.x, m.y, m.z]).collect();
@@ -491,8 +491,7 @@ pub fn aligned_rotation(
         }
         let tree = tree.as_ref()?;
         let tally = k == 0 || k + 1 == cfg.iterations;
-        let scaled = taper.then(|| size.component_mul(&log_scale.map(f64::exp)));
-        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, tally, dof, scale: cfg.estimate_scale, taper: scaled };
+        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, tally, dof, scale: cfg.estimate_scale, taper: taper.then_some(scaled) };
         let Sums { mut h, mut g, upper, sw, swp, swpp, near, cost } = at.sums(prior, &q, &mut matches);
         if k == 0 {
             inliers_before = near;
@@ -549,7 +548,7 @@ pub fn aligned_rotation(
         tau = (tau + delta[9]).clamp(-MAX_TAPER, MAX_TAPER);
         if cfg.estimate_scale {
             // The walk and the next rebuild of the tree need the model at the new scale.
-            let scaled = size.component_mul(&log_scale.map(f64::exp));
+            scaled = size.component_mul(&log_scale.map(f64::exp));
             for (m, p) in model.iter_mut().zip(&prior.points) {
                 *m = shaped(p, &scaled, tau);
             }
