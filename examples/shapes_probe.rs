@@ -5,7 +5,9 @@
 //! names the instance), for the analysis in docs/training.md, "Session 20"; then the
 //! error at shares of the turn, the translation errors of the network and of the fitted
 //! centre, and the errors at a grid of swing and twist shares (swing 0, ½, ¾, 1, each with
-//! twist 0, ½, ¾, 1; "Session 21"). The test
+//! twist 0, ½, ¾, 1; "Session 21"); then the initial estimate's error, and the error and
+//! cost of the same fit started from the initial rotation instead of the network's
+//! ("Session 22"). The test
 //! instances are there to measure how well the cost tells the right shape; the refiner
 //! only ever holds the train instances.
 //!
@@ -46,7 +48,7 @@ fn main() -> anyhow::Result<()> {
     let options = RefineOptions::default();
     // `POINTS=n`, `ITERATIONS=n` and `DECAY=f` probe cheaper fits.
     let cfg = probe::from_env(AlignConfig::default())?;
-    println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size\tin_before\terr_25\terr_50\terr_75\tt_net_cm\tt_fit_cm\tswing_twist");
+    println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size\tin_before\terr_25\terr_50\terr_75\tt_net_cm\tt_fit_cm\tswing_twist\tinit\terr_from_init\tcost_from_init");
     for frame in &frames {
         let nets = refiner.refine_batch(&frame.camera, &frame.detections, &options);
         for ((det, gt), net) in frame.detections.iter().zip(&frame.truth).zip(nets) {
@@ -79,6 +81,9 @@ fn main() -> anyhow::Result<()> {
                                 print!("{:.3},", split(swing, twist));
                             }
                         }
+                        let from_init = aligned_rotation(&cfg, t, &det.points, &det.initial.rotation, &last.translation, &last.size);
+                        let (e, c) = from_init.map_or((f64::NAN, f64::NAN), |a| (err(&a.rotation), a.cost));
+                        print!("\t{:.3}\t{e:.3}\t{c:.5}", err(&det.initial.rotation));
                         println!();
                     }
                     None => println!("{}\t{c}\t{}\t{:.3}\t{name}\tnan\tnan\tnan\tnan\t{:.5},{:.5},{:.5}", det.id, sym as u8, err(&last.rotation), gt.estimate.size.x, gt.estimate.size.y, gt.estimate.size.z),

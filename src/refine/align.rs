@@ -20,7 +20,9 @@
 //! must be free: held at the network's centre, the rotation absorbs the centre's error
 //! and a mug's turn is found half as often. So must the scale: an instance is not the
 //! mean shape, and held at one size the prior's walls sit off the points and tilt the fit.
-//! For the same reason a mug's fit also fits a taper ([`AlignConfig::taper`]).
+//! For the same reason a mug's fit also fits a taper ([`AlignConfig::taper`]), and, as
+//! its walls are thin, matches the points to the side of the prior the camera sees
+//! ([`AlignConfig::visibility`]).
 
 use super::gains::Gain;
 use super::sampling;
@@ -67,8 +69,14 @@ pub struct AlignConfig {
     /// towards its rim, fitted by an untapered mean shape from one side, tilts the fitted
     /// axis by about the taper's angle (docs/training.md, "Session 21").
     pub taper: bool,
-    /// Weight of the pull of the taper towards 0, per point and relative to |s|².
+    /// Weight of the pull of the taper towards 0, per point and relative to |s|². With
+    /// the visible side matched, the train bags' mugs within 5° at the whole turn were
+    /// 70.5 % (mean of three bags) at 1e-3, 79.6 % at 1e-4 and 80.0 % at 1e-5.
     pub taper_prior: f64,
+    /// Match the points only to the prior's points that the camera sees at the current
+    /// fit ([`visible_from`]): otherwise the observed front of a thin wall is pulled
+    /// onto the far wall's inside, or onto the back of the shape.
+    pub visibility: bool,
     /// A fitted turn larger than this (degrees) is not used: it converged to another
     /// part of the shape, not to a correction of the network's estimate.
     pub max_turn_deg: f64,
@@ -76,9 +84,12 @@ pub struct AlignConfig {
 
 impl AlignConfig {
     /// The settings a category's alignment uses: the defaults, with the taper fitted for
-    /// mugs, whose bodies widen towards the rim by 1–15° (the REAL275 models).
+    /// mugs, whose bodies widen towards the rim by 1–15° (the REAL275 models), and their
+    /// points matched to the visible side of the prior only, which a mug's thin walls
+    /// need. A camera's fit loses with visibility (docs/training.md, "Session 22").
     pub fn of_category(category: Category) -> AlignConfig {
-        AlignConfig { taper: category == Category::Mug, ..AlignConfig::default() }
+        let mug = category == Category::Mug;
+        AlignConfig { taper: mug, visibility: mug, ..AlignConfig::default() }
     }
 }
 
@@ -96,7 +107,8 @@ impl Default for AlignConfig {
             estimate_scale: true,
             scale_prior: 0.001,
             taper: false,
-            taper_prior: 0.001,
+            taper_prior: 1e-5,
+            visibility: false,
             max_turn_deg: 45.0,
         }
     }
@@ -228,13 +240,17 @@ impl AlignPrior {
     }
 }
 
-/// From prior point `j`, steps to the graph neighbour nearest `p` while one is nearer;
-/// returns the point reached and its squared distance.
-fn walk(model: &[Vector3<f64>], graph: &[[u32; GRAPH_K]], p: &Vector3<f64>, mut j: usize) -> (usize, f64) {
+/// From prior point `j`, steps to the graph neighbour nearest `p` while one is nearer,
+/// over the points `seen` marks (all without it); returns the point reached and its
+/// squared distance.
+fn walk(model: &[Vector3<f64>], graph: &[[u32; GRAPH_K]], seen: Option<&[bool]>, p: &Vector3<f64>, mut j: usize) -> (usize, f64) {
     let mut d = (model[j] - p).norm_squared();
     loop {
         let mut best = (j, d);
         for &n in &graph[j] {
+            if seen.is_some_and(|v| !v[n as usize]) {
+                continue;
+            }
             let dn = (model[n as usize] - p).norm_squared();
             if dn < best.1 {
                 best = (n as usize, dn);
@@ -244,6 +260,63 @@ fn walk(model: &[Vector3<f64>], graph: &[[u32; GRAPH_K]], p: &Vector3<f64>, mut 
             return (j, d);
         }
         (j, d) = best;
+    }
+}
+
+/// Fewer visible points than this (an estimate that puts the camera inside or beside the
+/// shape): all of them are matched.
+const MIN_VISIBLE: usize = 20;
+
+/// Which of the posed prior's points `model` a camera at `eye` (same frame) sees: a
+/// depth buffer over the shape's view, about √(n/4) cells across its wider side, so a
+/// cell holds a few front-surface points of a 1024-point prior; a point is seen when it
+/// lies within 1½ cells' width of its cell's nearest point (a wall's thickness and a
+/// sloped surface's depth within a cell, not the far wall behind it). All points when
+/// the view is degenerate.
+fn visible_from(model: &[Vector3<f64>], eye: &Vector3<f64>) -> Vec<bool> {
+    let n = model.len();
+    let all = vec![true; n];
+    let centre = model.iter().sum::<Vector3<f64>>() / n.max(1) as f64;
+    let Some(axis) = (centre - eye).try_normalize(1e-12) else { return all };
+    let side = if axis.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let e1 = axis.cross(&side).normalize();
+    let e2 = axis.cross(&e1);
+    let mut view = Vec::with_capacity(n);
+    for m in model {
+        let v = m - eye;
+        let z = v.dot(&axis);
+        if !(z > 0.0 && z.is_finite()) {
+            return all;
+        }
+        view.push((v.dot(&e1) / z, v.dot(&e2) / z, z));
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for &(u, w, _) in &view {
+        lo = [lo[0].min(u), lo[1].min(w)];
+        hi = [hi[0].max(u), hi[1].max(w)];
+    }
+    let across = ((n as f64 / 4.0).sqrt().ceil() as usize).max(1);
+    let cell = (hi[0] - lo[0]).max(hi[1] - lo[1]) / across as f64;
+    if !(cell > 0.0 && cell.is_finite()) {
+        return all;
+    }
+    let at = |u: f64, w: f64| {
+        let i = (((u - lo[0]) / cell) as usize).min(across);
+        let j = (((w - lo[1]) / cell) as usize).min(across);
+        i * (across + 1) + j
+    };
+    let mut nearest = vec![f64::INFINITY; (across + 1) * (across + 1)];
+    for &(u, w, z) in &view {
+        let c = &mut nearest[at(u, w)];
+        *c = c.min(z);
+    }
+    let depth = (centre - eye).norm();
+    let margin = 1.5 * cell * depth;
+    let seen: Vec<bool> = view.iter().map(|&(u, w, z)| z <= nearest[at(u, w)] + margin).collect();
+    if seen.iter().filter(|v| **v).count() < MIN_VISIBLE {
+        all
+    } else {
+        seen
     }
 }
 
@@ -269,6 +342,11 @@ struct Pass<'a> {
     ta: &'a Vector3<f64>,
     model: &'a [Vector3<f64>],
     normals: &'a [Vector3<f64>],
+    /// The model points the tree holds, when only the visible ones are matched: tree
+    /// items index this list.
+    seen_index: &'a [usize],
+    /// Which model points are visible (None: all are matched).
+    seen: Option<&'a [bool]>,
     tree: &'a ImmutableKdTree<f64, 3>,
     exact: bool,
     /// The kernel scale, squared.
@@ -351,9 +429,10 @@ impl Pass<'_> {
             let p = self.ra * qi + self.ta;
             let (j, d2) = if self.exact {
                 let nn = self.tree.query(&[p.x, p.y, p.z]).nearest_one::<SquaredEuclidean<f64>>().execute();
-                (nn.item as usize, nn.distance)
+                let item = nn.item as usize;
+                (if self.seen.is_some() { self.seen_index[item] } else { item }, nn.distance)
             } else {
-                walk(self.model, &prior.graph, &p, *m)
+                walk(self.model, &prior.graph, self.seen, &p, *m)
             };
             *m = j;
             if self.tally {
@@ -465,6 +544,9 @@ pub fn aligned_rotation(
     let mut model: Vec<Vector3<f64>> = prior.points.iter().map(|p| p.component_mul(size)).collect();
     let mut normals: Vec<Vector3<f64>> = Vec::with_capacity(prior.points.len());
     let mut tree = None;
+    // The camera's centre in the object's frame at the network's estimate.
+    let eye = -(rotation.transpose() * translation);
+    let (mut seen, mut seen_index) = (Vec::new(), Vec::new());
     let dof = match (cfg.estimate_scale, taper) {
         (false, _) => 6,
         (true, false) => 9,
@@ -483,15 +565,40 @@ pub fn aligned_rotation(
         let pp = cfg.point_to_point * (1.0 - a) + cfg.point_to_point_final * a;
         let k2 = kernel * kernel;
         let exact = k % EXACT_EVERY == 0;
-        if k == 0 || (cfg.estimate_scale && exact) {
-            normals.clear();
-            normals.extend(prior.normals.iter().zip(&prior.points).map(|(n, p)| shaped_normal(n, p, &scaled, tau)));
-            let coords: Vec<[f64; 3]> = model.iter().map(|m| [m.x, m.y, m.z]).collect();
+        if k == 0 || ((cfg.estimate_scale || cfg.visibility) && exact) {
+            if k == 0 || cfg.estimate_scale {
+                normals.clear();
+                normals.extend(prior.normals.iter().zip(&prior.points).map(|(n, p)| shaped_normal(n, p, &scaled, tau)));
+            }
+            let coords: Vec<[f64; 3]> = if cfg.visibility {
+                seen = visible_from(&model, &(ra * eye + ta));
+                seen_index.clear();
+                seen_index.extend((0..model.len()).filter(|&j| seen[j]));
+                seen_index.iter().map(|&j| [model[j].x, model[j].y, model[j].z]).collect()
+            } else {
+                model.iter().map(|m| [m.x, m.y, m.z]).collect()
+            };
             tree = Some(ImmutableKdTree::new_from_slice(&coords).ok()?);
         }
         let tree = tree.as_ref()?;
         let tally = k == 0 || k + 1 == cfg.iterations;
-        let at = Pass { ra: &ra, ta: &ta, model: &model, normals: &normals, tree, exact, k2, pp, near2, tally, dof, scale: cfg.estimate_scale, taper: taper.then_some(scaled) };
+        let at = Pass {
+            ra: &ra,
+            ta: &ta,
+            model: &model,
+            normals: &normals,
+            seen_index: &seen_index,
+            seen: cfg.visibility.then_some(seen.as_slice()),
+            tree,
+            exact,
+            k2,
+            pp,
+            near2,
+            tally,
+            dof,
+            scale: cfg.estimate_scale,
+            taper: taper.then_some(scaled),
+        };
         let Sums { mut h, mut g, upper, sw, swp, swpp, near, cost } = at.sums(prior, &q, &mut matches);
         if k == 0 {
             inliers_before = near;
@@ -596,11 +703,23 @@ mod tests {
 
     /// The observed points of `unit` scaled by `size` and placed at (`rotation`, `t`): its
     /// camera-facing half.
-    fn front_half(unit: &[Vector3<f32>], rotation: &Matrix3<f64>, size: &Vector3<f64>, t: &Vector3<f64>) -> Vec<Point3<f32>> {
-        unit.iter()
-            .map(|p| rotation * p.cast::<f64>().component_mul(size) + t)
-            .filter(|o| o.z < t.z + 0.01)
-            .map(|o| Point3::from(o.cast()))
+    /// The points of `unit` at `size`, posed by `rotation` and `t`, that a REAL275 camera
+    /// sees: the synthetic renderer's z-buffer, without sensor noise.
+    fn seen(unit: &[Vector3<f32>], rotation: &Matrix3<f64>, size: &Vector3<f64>, t: &Vector3<f64>) -> Vec<Point3<f32>> {
+        use crate::geometry::Camera;
+        use crate::synth::render::{self, Placed};
+        let surfels = surface::Surfels::from_points(unit.iter().map(|p| p.component_mul(&size.cast())).collect());
+        let placed = Placed { surfels: &surfels, rotation: *rotation, translation: *t };
+        let camera = Camera::REAL275;
+        let viewport = render::object_viewport(&camera, &placed, 1.0).expect("the object is in view");
+        let r = render::render(&camera, viewport, None, &[placed], 1.0, f64::INFINITY);
+        let w = viewport.width as usize;
+        r.label
+            .iter()
+            .zip(&r.depth)
+            .enumerate()
+            .filter(|(_, (l, z))| **l != render::LABEL_NONE && z.is_finite())
+            .map(|(i, (_, z))| crate::synth::scene::back_project(&camera, viewport.x0 as usize + i % w, viewport.y0 as usize + i / w, *z))
             .collect()
     }
 
@@ -615,7 +734,7 @@ mod tests {
         let size = Vector3::new(0.12, 0.1, 0.12);
         let truth = turn(Vector3::new(0.2, 1.0, 0.1), 30.0);
         let t = Vector3::new(0.05, -0.02, 0.8);
-        let observed = front_half(&unit, &truth, &size, &t);
+        let observed = seen(&unit, &truth, &size, &t);
         // The estimate: 9° off about the axis, its centre 5 mm off.
         let start = turn(Vector3::y(), 9.0) * truth;
         let fit = aligned_rotation(&AlignConfig::default(), &prior, &observed, &start, &(t + Vector3::new(0.005, 0.0, 0.0)), &size)
@@ -635,7 +754,7 @@ mod tests {
         let true_size = size.component_mul(&Vector3::new(0.85, 1.25, 0.85));
         let truth = turn(Vector3::new(0.3, 1.0, -0.2), 40.0);
         let t = Vector3::new(-0.04, 0.03, 0.7);
-        let observed = front_half(&unit, &truth, &true_size, &t);
+        let observed = seen(&unit, &truth, &true_size, &t);
         let start = turn(Vector3::new(0.1, 1.0, 0.0), 10.0) * truth;
         let error = |cfg: &AlignConfig| {
             let r = aligned_rotation(cfg, &prior, &observed, &start, &t, &size).expect("a fit").rotation;
@@ -650,8 +769,8 @@ mod tests {
     #[test]
     fn a_body_that_widens_to_its_rim_is_not_tilted_when_the_taper_is_fitted() {
         // The instance's body widens by 40 % from bottom to rim (a flower-pot mug); the
-        // prior is straight. Seen from one side, the straight prior
-        // leans its axis towards the visible wall; fitting the taper keeps it upright.
+        // prior is straight. Seen from one side, the straight prior leans its axis
+        // towards the visible wall; fitting the taper keeps it upright.
         let unit = shape();
         let tapered: Vec<Vector3<f32>> =
             unit.iter().map(|p| if p.x <= 0.3 { Vector3::new(p.x * (1.0 + 0.4 * p.y), p.y, p.z * (1.0 + 0.4 * p.y)) } else { *p }).collect();
@@ -659,16 +778,17 @@ mod tests {
         let size = Vector3::new(0.12, 0.1, 0.12);
         let truth = turn(Vector3::new(0.1, 1.0, 0.3), 35.0);
         let t = Vector3::new(0.03, 0.02, 0.7);
-        let observed = front_half(&tapered, &truth, &size, &t);
+        let observed = seen(&tapered, &truth, &size, &t);
         let start = turn(Vector3::new(1.0, 0.2, 0.0), 4.0) * turn(Vector3::y(), 8.0) * truth;
         let tilt = |cfg: &AlignConfig| {
             let r = aligned_rotation(cfg, &prior, &observed, &start, &t, &size).expect("a fit").rotation;
             ((r * Vector3::y()).dot(&(truth * Vector3::y()))).clamp(-1.0, 1.0).acos().to_degrees()
         };
-        let straight = tilt(&AlignConfig::default());
-        let fitted = tilt(&AlignConfig::of_category(Category::Mug));
-        // The pull towards no taper keeps a little of the lean (9.2° → 2.3° here).
-        assert!(fitted < 3.0, "the axis is {fitted}° off with the taper fitted (started 4° off)");
+        let mug = AlignConfig::of_category(Category::Mug);
+        let straight = tilt(&AlignConfig { taper: false, ..mug });
+        let fitted = tilt(&mug);
+        // 9.3° straight, 0.3° with the taper here.
+        assert!(fitted < 1.5, "the axis is {fitted}° off with the taper fitted (started 4° off)");
         assert!(straight > 3.0 * fitted, "without the taper the axis is {straight}° off, with it {fitted}°");
     }
 
@@ -681,7 +801,7 @@ mod tests {
         let size = Vector3::new(0.12, 0.1, 0.12);
         let truth = turn(Vector3::new(-0.2, 1.0, 0.3), 25.0);
         let t = Vector3::new(0.02, 0.01, 0.75);
-        let observed = front_half(&oval, &truth, &size, &t);
+        let observed = seen(&oval, &truth, &size, &t);
         let start = turn(Vector3::new(0.0, 1.0, 0.2), 8.0) * truth;
         let cfg = AlignConfig::default();
         let (k, best) = aligned_rotation_among(&cfg, &[&round, &instance], 0.0, &observed, &start, &t, &size).expect("a fit");
