@@ -3,7 +3,8 @@
 //! and moved by 1 cm (about where the network's last step leaves them). Each sample
 //! aligns eight objects with the category's settings (`AlignConfig::of_category`). The
 //! fit at the network's size (no scale) is timed beside it for the A/B of session 19, and
-//! the mugs' fit without the taper for session 21's.
+//! the mugs' fit with the defaults (no taper, every prior point matched, 25 iterations)
+//! for sessions 21 and 22.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use georef::calibrate::frames_with_truth;
@@ -29,7 +30,7 @@ fn bench(c: &mut Criterion) {
             .collect();
         let mut configs = vec![("", AlignConfig::of_category(category)), (", fixed size", AlignConfig { estimate_scale: false, ..AlignConfig::default() })];
         if category == Category::Mug {
-            configs.push((", no taper", AlignConfig::default()));
+            configs.push((", defaults", AlignConfig::default()));
         }
         for (label, cfg) in &configs {
             c.bench_function(&format!("align 8 {category}s{label}"), |b| {

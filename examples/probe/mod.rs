@@ -17,7 +17,7 @@ pub fn unaligned_refiner(priors: Priors) -> anyhow::Result<GeoRefRefiner> {
     Ok(GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains))
 }
 
-/// `cfg` with `POINTS=n`, `ITERATIONS=n`, `DECAY=f`, `TAPER=1`, `VISIBILITY=1` and `TAPER_PRIOR=w` from
+/// `cfg` with `POINTS=n`, `ITERATIONS=n`, `DECAY=f`, `EXACT=n`, `TAPER=1`, `VISIBILITY=1` and `TAPER_PRIOR=w` from
 /// the environment, when set.
 pub fn from_env(mut cfg: AlignConfig) -> anyhow::Result<AlignConfig> {
     if let Ok(n) = std::env::var("POINTS") {
@@ -31,6 +31,9 @@ pub fn from_env(mut cfg: AlignConfig) -> anyhow::Result<AlignConfig> {
     }
     if let Ok(b) = std::env::var("TAPER") {
         cfg.taper = b == "1";
+    }
+    if let Ok(n) = std::env::var("EXACT") {
+        cfg.exact_every = n.parse()?;
     }
     if let Ok(b) = std::env::var("VISIBILITY") {
         cfg.visibility = b == "1";

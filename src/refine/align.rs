@@ -8,7 +8,7 @@
 //! is worse than the network's. The alignment therefore keeps the network's translation
 //! and size and takes only the fitted rotation; how much of the fitted turn a category
 //! applies is a share fitted on bags of training instances ([`crate::calibrate`]): nearly
-//! all of it for cans and laptops, 0.86 for mugs, 0.78 for cameras, none for bottles and
+//! all of it for cans and laptops, 0.94 for mugs, 0.78 for cameras, none for bottles and
 //! bowls. For the bodies of revolution only the tilt of the axis is
 //! applied: their points say nothing about a turn about it.
 //!
@@ -39,6 +39,13 @@ pub struct AlignConfig {
     /// Observed points used (every k-th of the ball's). A mug's handle is a few percent
     /// of its points: with 256 instead of 512 the bench's mug 5° fell from 85 to 66 %.
     pub points: usize,
+    /// Every this many iterations the matches are exact (a k-d tree query, and the
+    /// visible side is found again); in between, each observed point's match walks the
+    /// prior's neighbour graph from its last match, which costs a fraction of a query. A
+    /// walk can stop short on a thin part it cannot reach (a mug's handle seen from its
+    /// body): exact matches every 10th iteration cost the bench's mugs 2 points of 5°,
+    /// every 5th none.
+    pub exact_every: usize,
     /// ICP iterations. 25 with the kernel shrinking by 0.92 fit the train bags as well as
     /// 40 with 0.95 (mean truncated rotation error after the fitted shares, summed over
     /// the categories: 21.6° both) at five eighths of the cost.
@@ -86,10 +93,15 @@ impl AlignConfig {
     /// The settings a category's alignment uses: the defaults, with the taper fitted for
     /// mugs, whose bodies widen towards the rim by 1–15° (the REAL275 models), and their
     /// points matched to the visible side of the prior only, which a mug's thin walls
-    /// need. A camera's fit loses with visibility (docs/training.md, "Session 22").
+    /// need, with 1024 points over 40 iterations and the kernel shrinking by 0.95 (the
+    /// train bags' mugs within 5° at the whole turn, mean of the three: 80.0 % with 512
+    /// points, 25 iterations and 0.92; 82.4 % with 512 and 40; 82.0 % with 1024 and 25;
+    /// 84.9 % so). A camera's fit loses with visibility (docs/training.md, "Session 22").
     pub fn of_category(category: Category) -> AlignConfig {
-        let mug = category == Category::Mug;
-        AlignConfig { taper: mug, visibility: mug, ..AlignConfig::default() }
+        if category != Category::Mug {
+            return AlignConfig::default();
+        }
+        AlignConfig { taper: true, visibility: true, points: 1024, iterations: 40, kernel_decay: 0.95, ..AlignConfig::default() }
     }
 }
 
@@ -97,6 +109,7 @@ impl Default for AlignConfig {
     fn default() -> Self {
         AlignConfig {
             points: 512,
+            exact_every: 5,
             iterations: 25,
             kernel_start: 0.3,
             kernel_min_m: 0.01,
@@ -121,12 +134,6 @@ const MAX_TAPER: f64 = 1.0;
 /// Neighbours per prior point in [`AlignPrior`]'s graph.
 const GRAPH_K: usize = 12;
 
-/// Every this many iterations the matches are exact (a k-d tree query); in between, each
-/// observed point's match walks the prior's neighbour graph from its last match, which
-/// costs a fraction of a query. A walk can stop short on a thin part it cannot reach
-/// (a mug's handle seen from its body): exact matches every 10th iteration cost the
-/// bench's mugs 2 points of 5°, every 5th none.
-const EXACT_EVERY: usize = 5;
 
 /// A fitted alignment and how well each end explains the points.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -358,7 +365,6 @@ struct Pass<'a> {
     /// Whether to count the inliers and sum the cost (the first and last iterations
     /// report them).
     tally: bool,
-    dof: usize,
     scale: bool,
     /// The prior's size at the current scale, when the taper is fitted.
     taper: Option<Vector3<f64>>,
@@ -394,8 +400,10 @@ fn shaped_normal(n: &Vector3<f64>, p: &Vector3<f64>, scaled: &Vector3<f64>, tau:
 struct Sums {
     h: SMatrix<f64, DOF, DOF>,
     g: SVector<f64, DOF>,
-    /// The point-to-plane terms' upper triangle (row by row).
-    upper: [f64; DOF * (DOF + 1) / 2],
+    /// The point-to-plane terms, all of the square (rows of fixed length vectorise;
+    /// an upper triangle's do not), with every unknown's column even where the fit holds
+    /// it still: that unknown's row of the system is then never read.
+    plane: [[f64; DOF]; DOF],
     /// The point-to-point terms' weights, weighted points and weighted outer products.
     sw: f64,
     swp: Vector3<f64>,
@@ -411,7 +419,7 @@ impl Default for Sums {
         Sums {
             h: SMatrix::zeros(),
             g: SVector::zeros(),
-            upper: [0.0; DOF * (DOF + 1) / 2],
+            plane: [[0.0; DOF]; DOF],
             sw: 0.0,
             swp: Vector3::zeros(),
             swpp: Matrix3::zeros(),
@@ -450,12 +458,11 @@ impl Pass<'_> {
             let tj = self.taper.map_or_else(Vector3::zeros, |scaled| taper_direction(&prior.points[j], &scaled));
             let jac = [pn.x, pn.y, pn.z, n.x, n.y, n.z, -n.x * mj.x, -n.y * mj.y, -n.z * mj.z, -n.dot(&tj)];
             let r = w * n.dot(&e);
-            let mut t = 0;
-            for a in 0..self.dof {
+            for (a, row) in s.plane.iter_mut().enumerate() {
                 s.g[a] += r * jac[a];
-                for b in a..self.dof {
-                    s.upper[t] += w * jac[a] * jac[b];
-                    t += 1;
+                let wa = w * jac[a];
+                for (h, jb) in row.iter_mut().zip(&jac) {
+                    *h += wa * jb;
                 }
             }
             // The three axis residuals, summed over the points at the end:
@@ -564,7 +571,7 @@ pub fn aligned_rotation(
         let a = k as f64 / last;
         let pp = cfg.point_to_point * (1.0 - a) + cfg.point_to_point_final * a;
         let k2 = kernel * kernel;
-        let exact = k % EXACT_EVERY == 0;
+        let exact = k % cfg.exact_every.max(1) == 0;
         if k == 0 || ((cfg.estimate_scale || cfg.visibility) && exact) {
             if k == 0 || cfg.estimate_scale {
                 normals.clear();
@@ -595,11 +602,10 @@ pub fn aligned_rotation(
             pp,
             near2,
             tally,
-            dof,
             scale: cfg.estimate_scale,
             taper: taper.then_some(scaled),
         };
-        let Sums { mut h, mut g, upper, sw, swp, swpp, near, cost } = at.sums(prior, &q, &mut matches);
+        let Sums { mut h, mut g, plane, sw, swp, swpp, near, cost } = at.sums(prior, &q, &mut matches);
         if k == 0 {
             inliers_before = near;
         }
@@ -607,11 +613,9 @@ pub fn aligned_rotation(
             inliers_after = near;
             last_cost = cost;
         }
-        let mut t = 0;
         for a in 0..dof {
             for b in a..dof {
-                h[(a, b)] += upper[t];
-                t += 1;
+                h[(a, b)] += plane[a][b];
             }
         }
         let rr = Matrix3::identity() * swpp.trace() - swpp;
