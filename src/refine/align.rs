@@ -824,6 +824,29 @@ mod tests {
     }
 
     #[test]
+    fn the_camera_sees_the_near_wall_and_not_the_far_one() {
+        // The test shape's shell (radius 0.3 of a 0.12 m box) seen from 0.7 m along -z:
+        // the wall facing the camera is seen, the wall behind it and the handle behind
+        // the body are not.
+        let size = Vector3::new(0.12, 0.1, 0.12);
+        let model: Vec<Vector3<f64>> = shape().iter().map(|p| p.cast::<f64>().component_mul(&size)).collect();
+        let eye = Vector3::new(0.0, 0.0, -0.7);
+        let seen = visible_from(&model, &eye);
+        let (mut near, mut far) = ((0, 0), (0, 0));
+        for (m, s) in model.iter().zip(&seen) {
+            let bucket = if m.z < -0.02 { &mut near } else if m.z > 0.02 { &mut far } else { continue };
+            bucket.0 += usize::from(*s);
+            bucket.1 += 1;
+        }
+        assert_eq!(near.0, near.1, "near wall: {near:?}");
+        assert_eq!(far.0, 0, "far wall: {far:?}");
+        // From inside the shape, or with nothing to see, every point is matched.
+        assert!(visible_from(&model, &Vector3::zeros()).iter().all(|s| *s));
+        assert!(visible_from(&model, &Vector3::new(f64::NAN, 0.0, 0.0)).iter().all(|s| *s));
+        assert!(visible_from(&model[..5], &eye).iter().all(|s| *s));
+    }
+
+    #[test]
     fn unusable_input_gives_no_rotation() {
         let prior = AlignPrior::new(&shape());
         let cfg = AlignConfig::default();
