@@ -46,7 +46,8 @@ fn main() -> anyhow::Result<()> {
     let refiner = probe::unaligned_refiner(priors)?;
     let (frames, _) = frames_with_truth(Path::new(&bag))?;
     let options = RefineOptions::default();
-    // `POINTS=n`, `ITERATIONS=n` and `DECAY=f` probe cheaper fits.
+    // The defaults, changed by the environment (`probe::from_env`): a mug's shipped fit is
+    // `VISIBILITY=1 TAPER=1 POINTS=1024 ITERATIONS=40 DECAY=0.95`.
     let cfg = probe::from_env(AlignConfig::default())?;
     println!("id\tcategory\tsym\tnet\ttemplate\terr\tcost\tin_after\tturn\tgt_size\tin_before\terr_25\terr_50\terr_75\tt_net_cm\tt_fit_cm\tswing_twist\tinit\terr_from_init\tcost_from_init");
     for frame in &frames {

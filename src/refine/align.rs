@@ -134,7 +134,6 @@ const MAX_TAPER: f64 = 1.0;
 /// Neighbours per prior point in [`AlignPrior`]'s graph.
 const GRAPH_K: usize = 12;
 
-
 /// A fitted alignment and how well each end explains the points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Alignment {
@@ -282,9 +281,9 @@ const MIN_VISIBLE: usize = 20;
 /// the view is degenerate.
 fn visible_from(model: &[Vector3<f64>], eye: &Vector3<f64>) -> Vec<bool> {
     let n = model.len();
-    let all = vec![true; n];
+    let all = || vec![true; n];
     let centre = model.iter().sum::<Vector3<f64>>() / n.max(1) as f64;
-    let Some(axis) = (centre - eye).try_normalize(1e-12) else { return all };
+    let Some(axis) = (centre - eye).try_normalize(1e-12) else { return all() };
     let side = if axis.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     let e1 = axis.cross(&side).normalize();
     let e2 = axis.cross(&e1);
@@ -293,7 +292,7 @@ fn visible_from(model: &[Vector3<f64>], eye: &Vector3<f64>) -> Vec<bool> {
         let v = m - eye;
         let z = v.dot(&axis);
         if !(z > 0.0 && z.is_finite()) {
-            return all;
+            return all();
         }
         view.push((v.dot(&e1) / z, v.dot(&e2) / z, z));
     }
@@ -305,7 +304,7 @@ fn visible_from(model: &[Vector3<f64>], eye: &Vector3<f64>) -> Vec<bool> {
     let across = ((n as f64 / 4.0).sqrt().ceil() as usize).max(1);
     let cell = (hi[0] - lo[0]).max(hi[1] - lo[1]) / across as f64;
     if !(cell > 0.0 && cell.is_finite()) {
-        return all;
+        return all();
     }
     let at = |u: f64, w: f64| {
         let i = (((u - lo[0]) / cell) as usize).min(across);
@@ -321,7 +320,7 @@ fn visible_from(model: &[Vector3<f64>], eye: &Vector3<f64>) -> Vec<bool> {
     let margin = 1.5 * cell * depth;
     let seen: Vec<bool> = view.iter().map(|&(u, w, z)| z <= nearest[at(u, w)] + margin).collect();
     if seen.iter().filter(|v| **v).count() < MIN_VISIBLE {
-        all
+        all()
     } else {
         seen
     }
@@ -826,8 +825,7 @@ mod tests {
     #[test]
     fn the_camera_sees_the_near_wall_and_not_the_far_one() {
         // The test shape's shell (radius 0.3 of a 0.12 m box) seen from 0.7 m along -z:
-        // the wall facing the camera is seen, the wall behind it and the handle behind
-        // the body are not.
+        // the wall facing the camera is seen, the wall behind it is not.
         let size = Vector3::new(0.12, 0.1, 0.12);
         let model: Vec<Vector3<f64>> = shape().iter().map(|p| p.cast::<f64>().component_mul(&size)).collect();
         let eye = Vector3::new(0.0, 0.0, -0.7);
