@@ -261,6 +261,12 @@ pub struct AlignFit {
     pub prior_vs_shapes: (f64, Option<f64>),
     /// Detections whose own instance was among the shapes and was left out of their fit.
     pub left_out: usize,
+    /// The fitted share of the fitted centre's shift (0: the network's translation is
+    /// kept; only an aligned category gets one).
+    pub centre: f64,
+    /// Mean truncated translation errors (cm) with the network's translation, with the
+    /// fitted centre share, and with the whole shift (all 0 for a category not aligned).
+    pub centre_errors: [f64; 3],
 }
 
 /// The margins [`fit_alignment`] tries: a shape's cost (a mean robust residual, 0–1) must
@@ -291,7 +297,7 @@ pub fn fit_alignment(
     cfg: &FitConfig,
 ) -> Result<(GeoRefRefiner, StepGains, Vec<AlignFit>), CalibrateError> {
     let options = RefineOptions { iterations: cfg.steps, seed: 0, first_step: 1 };
-    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), ..gains.clone() };
+    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), align_centre: BTreeMap::new(), ..gains.clone() };
     let refiner = refiner.with_step_gains(plain.clone());
     let priors = refiner.priors();
     // Per category: the prior, then each instance shape.
@@ -300,7 +306,7 @@ pub fn fit_alignment(
     // Each detection's sample with the prior's fit, and the prior's and the best other
     // shape's fits (for the margin) when the category has shapes.
     type Fits = (Option<Alignment>, Option<(usize, Alignment)>);
-    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<Fits>)>> = BTreeMap::new();
+    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<Alignment>, Option<Fits>)>> = BTreeMap::new();
     let mut left_out: BTreeMap<Category, usize> = BTreeMap::new();
     for frame in frames {
         let results = refiner.refine_batch(&frame.camera, &frame.detections, &options);
@@ -319,7 +325,7 @@ pub fn fit_alignment(
                 (prior, best_fit(others.map(|(k, s)| (k, fit(s)))))
             });
             let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
-            by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, with_shapes));
+            by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, prior, with_shapes));
         }
     }
     if by_category.is_empty() {
@@ -331,14 +337,14 @@ pub fn fit_alignment(
         if samples.len() < cfg.min_detections {
             continue;
         }
-        let prior: Vec<Sample> = samples.iter().map(|(s, _)| s.clone()).collect();
+        let prior: Vec<Sample> = samples.iter().map(|(s, _, _)| s.clone()).collect();
         let ShareFit { fit: mut chosen, errors: prior_errors } = fit_share(category, &prior, cfg);
         // With the shapes: at each margin of the grid the detections' rotations, and the
         // margin whose best share fits best (ties to the smaller margin).
         let with_margin = |margin: f64| -> Option<Vec<Sample>> {
             samples
                 .iter()
-                .map(|(s, w)| {
+                .map(|(s, _, w)| {
                     let (prior, shape) = (*w)?;
                     let rotation = chosen_fit(prior, shape, margin).map_or(s.before.rotation, |(_, a)| a.rotation);
                     Some(Sample { after: PoseEstimate { rotation, ..s.before }, ..s.clone() })
@@ -364,6 +370,23 @@ pub fn fit_alignment(
             if chosen.shapes {
                 out.align_shapes.insert(category, chosen.margin);
             }
+            // The centre of the fit the refiner will use: the shapes' at the margin, or the prior's.
+            let centres: Vec<(Sample, Option<Vector3<f64>>)> = samples
+                .iter()
+                .map(|(s, prior, w)| {
+                    let fit = match (chosen.shapes, w) {
+                        (true, Some((p, shape))) => chosen_fit(*p, *shape, chosen.margin).map(|(_, a)| a),
+                        _ => *prior,
+                    };
+                    (s.clone(), fit.map(|a| a.translation))
+                })
+                .collect();
+            let (share, errors) = fit_centre_share(&centres, cfg);
+            if share > 0.0 {
+                out.align_centre.insert(category, share);
+            }
+            chosen.centre = share;
+            chosen.centre_errors = errors;
         }
         fits.push(chosen);
     }
@@ -430,9 +453,41 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> ShareFi
             margin: 0.0,
             prior_vs_shapes: (best.0, None),
             left_out: 0,
+            centre: 0.0,
+            centre_errors: [0.0; 3],
         },
         errors: at_best,
     }
+}
+
+/// The share of the fitted centre's shift (`before`'s translation → the centre; a
+/// detection without a fit keeps its translation) that minimises the mean truncated
+/// translation error, on the grid, ties to the smaller share; 0 unless its improvement
+/// exceeds twice its standard error. Returns the share and the mean errors with no
+/// shift, with the share, and with the whole shift.
+fn fit_centre_share(samples: &[(Sample, Option<Vector3<f64>>)], cfg: &FitConfig) -> (f64, [f64; 3]) {
+    let errors = |share: f64| -> Vec<f64> {
+        samples
+            .iter()
+            .map(|(s, centre)| {
+                let t = s.before.translation + centre.map_or_else(Vector3::zeros, |c| (c - s.before.translation) * share);
+                ((t - s.truth.translation).norm() * 100.0).min(cfg.translation_cap_cm)
+            })
+            .collect()
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let base = errors(0.0);
+    let mut best = (mean(&base), 0.0);
+    for i in 1..=cfg.grid {
+        let share = i as f64 / cfg.grid as f64;
+        let e = mean(&errors(share));
+        if e < best.0 - 1e-12 {
+            best = (e, share);
+        }
+    }
+    let gain: Vec<f64> = base.iter().zip(&errors(best.1)).map(|(b, a)| b - a).collect();
+    let share = if best.1 > 0.0 && significant(&gain) { best.1 } else { 0.0 };
+    (share, [mean(&base), mean(&errors(share)), mean(&errors(1.0))])
 }
 
 /// The three gains of one category at one step, each by a grid search.
@@ -578,5 +633,34 @@ mod tests {
         };
         assert_eq!(fit_share(Category::Bottle, &small(0.3), &FitConfig::default()).fit.gain, 0.0);
         assert_eq!(fit_share(Category::Bottle, &small(0.8), &FitConfig::default()).fit.gain, 1.0);
+    }
+
+    #[test]
+    fn the_centre_share_lands_on_the_truth_and_noise_gets_none() {
+        let cfg = FitConfig::default();
+        // Every fitted centre lies 2 cm past a truth 2 cm away, on the other side: half the
+        // shift is right; a detection without a fit keeps its translation.
+        let mut lands: Vec<(Sample, Option<Vector3<f64>>)> = (0..40)
+            .map(|i| {
+                let off = 0.02 + 0.0005 * i as f64;
+                let s = Sample { before: pose(0.0, off, 0.1), after: pose(0.0, off, 0.1), truth: pose(0.0, 0.0, 0.1), y_symmetric: false };
+                (s, Some(Vector3::new(-off, 0.0, 1.0)))
+            })
+            .collect();
+        lands.push((lands[0].0.clone(), None));
+        let (share, errors) = fit_centre_share(&lands, &cfg);
+        assert!((share - 0.5).abs() < 1e-9, "{share}");
+        assert!(errors[1] < 0.1 && errors[0] > 2.0 && (errors[2] - errors[0]).abs() < 0.1, "{errors:?}");
+        // Centres that help half the detections by as much as they hurt the other half.
+        let noise: Vec<(Sample, Option<Vector3<f64>>)> = (0..40)
+            .map(|i| {
+                let s = Sample { before: pose(0.0, 0.02, 0.1), after: pose(0.0, 0.02, 0.1), truth: pose(0.0, 0.0, 0.1), y_symmetric: false };
+                let to = if i % 2 == 0 { 0.0 } else { 0.04 };
+                (s, Some(Vector3::new(to, 0.0, 1.0)))
+            })
+            .collect();
+        let (share, errors) = fit_centre_share(&noise, &cfg);
+        assert_eq!(share, 0.0);
+        assert_eq!(errors[1], errors[0]);
     }
 }

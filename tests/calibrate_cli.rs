@@ -70,11 +70,16 @@ fn gains_are_fitted_written_beside_the_weights_and_used_by_replay_unless_paper_s
     let align_rows: Vec<Vec<&str>> = table
         .lines()
         .map(|l| l.split_whitespace().collect::<Vec<_>>())
-        .filter(|w| w.len() == 8 && categories.contains(&w[0]) && ["prior", "shapes"].contains(&w[3]))
+        .filter(|w| w.len() == 10 && categories.contains(&w[0]) && ["prior", "shapes"].contains(&w[3]))
         .collect();
     assert!(align_rows.len() >= 4, "{table}");
     for w in &align_rows {
         assert_eq!(w[7], w[1], "left out = detections: {w:?}");
+        // A centre share only where the turn is applied, and written as printed.
+        let (share, centre): (f64, f64) = (w[2].parse().unwrap(), w[8].parse().unwrap());
+        assert!((0.0..=1.0).contains(&centre) && (share > 0.0 || centre == 0.0), "{w:?}");
+        let written = gains["align_centre"].get(w[0]).and_then(Value::as_f64).unwrap_or(0.0);
+        assert!((written - centre).abs() < 0.005, "{w:?} against {gains}");
     }
 
     // Replay loads the gains beside the weights; --paper-steps is a copy without them.

@@ -14,6 +14,7 @@ pub fn unaligned_refiner(priors: Priors) -> anyhow::Result<GeoRefRefiner> {
     let (network, mut gains) = load_network(weights, &candle_core::Device::Cpu).map_err(anyhow::Error::msg)?;
     gains.align = BTreeMap::new();
     gains.align_shapes = BTreeMap::new();
+    gains.align_centre = BTreeMap::new();
     Ok(GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains))
 }
 

@@ -72,19 +72,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let (_, mut gains, aligns) = fit_alignment(refiner, &frames, gains, &cfg)?;
     println!(
-        "the final alignment's share of its turn, and the mean rotation error after step {} (°, truncated at {}): not aligned → fitted share → whole turn",
-        cfg.steps, cfg.rotation_cap_deg
+        "the final alignment's share of its turn, and the mean rotation error after step {} (°, truncated at {}): not aligned → fitted share → whole turn; \
+         its share of the fitted centre's shift, and the mean translation error (cm, truncated at {}): network → fitted share → whole shift",
+        cfg.steps, cfg.rotation_cap_deg, cfg.translation_cap_cm
     );
     println!(
         "(fit: the prior alone, or the best of the prior and the instance shapes, each detection's own instance left out, \
          a shape used when its cost undercuts the prior's by the margin; best share's error: prior / with shapes)"
     );
-    println!("{:<7} {:>4}  {:>5}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}", "class", "n", "share", "fit", "margin", "rotation °", "prior/shapes", "left out");
+    println!(
+        "{:<7} {:>4}  {:>5}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}  {:>6}  {:>20}",
+        "class", "n", "share", "fit", "margin", "rotation °", "prior/shapes", "left out", "centre", "translation cm"
+    );
     let margin = |a: &georef::calibrate::AlignFit| if a.shapes { format!("{:.3}", a.margin) } else { "-".into() };
     for a in &aligns {
         let shapes = a.prior_vs_shapes.1.map_or_else(|| "-".into(), |w| format!("{w:.2}"));
+        let centre = if a.gain > 0.0 { format!("{:.3}→{:.3}→{:.3}", a.centre_errors[0], a.centre_errors[1], a.centre_errors[2]) } else { "-".into() };
         println!(
-            "{:<7} {:>4}  {:>5.2}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}",
+            "{:<7} {:>4}  {:>5.2}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}  {:>6.2}  {:>20}",
             a.category.name(),
             a.n,
             a.gain,
@@ -92,7 +97,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             margin(a),
             format!("{:.2}→{:.2}→{:.2}", a.unchanged, a.fitted, a.full),
             format!("{:.2}/{shapes}", a.prior_vs_shapes.0),
-            a.left_out
+            a.left_out,
+            a.centre,
+            centre
         );
     }
     let names: Vec<String> = args.bags.iter().map(|b| b.file_name().map_or_else(|| b.display().to_string(), |n| n.to_string_lossy().into_owned())).collect();

@@ -4,13 +4,16 @@
 //! The network refines the symmetric categories' rotation well and a mug's, laptop's or
 //! camera's poorly: it does not read which way a handle or a lid points
 //! (docs/training.md, "Session 18"). A rigid fit of the prior to the observed points
-//! does read it, but it pulls the box onto the mean shape's surface, so its translation
-//! is worse than the network's. The alignment therefore keeps the network's translation
-//! and size and takes only the fitted rotation; how much of the fitted turn a category
-//! applies is a share fitted on bags of training instances ([`crate::calibrate`]): nearly
-//! all of it for cans and laptops, 0.94 for mugs, 0.78 for cameras, none for bottles and
-//! bowls. For the bodies of revolution only the tilt of the axis is
-//! applied: their points say nothing about a turn about it.
+//! does read it, but it pulls the box onto the mean shape's surface, so its centre alone
+//! is no better than the network's translation. The alignment therefore keeps the
+//! network's size, takes a share of the fitted turn and a share of the fitted centre's
+//! shift, both fitted on bags of training instances ([`crate::calibrate`]): of the turn
+//! nearly all for cans and laptops, 0.94 for mugs, 0.78 for cameras, none for bottles and
+//! bowls; of the shift about half for cans, laptops and mugs and 0.16 for cameras, whose
+//! errors are partly independent of the network's (a laptop's translation head reads
+//! little more than the centroid: docs/training.md, "Session 15"). For the bodies of
+//! revolution only the tilt of the axis is applied: their points say nothing about a
+//! turn about it.
 //!
 //! The fit is a robust ICP of the observed points onto the prior, in the object's frame
 //! (matches are k-d tree queries every few iterations and in between walk a neighbour
@@ -141,9 +144,10 @@ pub struct Alignment {
     pub rotation: Matrix3<f64>,
     /// The angle of the fitted turn (degrees).
     pub turn_deg: f64,
-    /// How far the fit moved the centre (metres); the alignment does not apply it.
+    /// How far the fit moved the centre (metres).
     pub shift_m: f64,
-    /// The fitted centre (camera frame): where the shape's box centre lies at the fit.
+    /// The fitted centre (camera frame): where the shape's box centre lies at the fit; the
+    /// refiner applies a category's share of the shift to it ([`super::gains::StepGains::align_centre`]).
     pub translation: Vector3<f64>,
     /// Share of the points within [`AlignConfig::kernel_min_m`] of the prior at the
     /// network's estimate.

@@ -101,6 +101,11 @@ pub struct StepGains {
     /// others fit the prior alone.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub align_shapes: BTreeMap<Category, f64>,
+    /// The share of the fitted centre's shift ([`super::align::Alignment::translation`])
+    /// an aligned category applies to the network's translation; without an entry the
+    /// network's translation is kept.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub align_centre: BTreeMap<Category, f64>,
 }
 
 /// Why a gains file could not be used.
@@ -151,6 +156,11 @@ impl StepGains {
         self.align.get(&category).copied().unwrap_or(0.0)
     }
 
+    /// The share of the fitted centre's shift an aligned `category` applies (0: none).
+    pub fn align_centre(&self, category: Category) -> f64 {
+        self.align_centre.get(&category).copied().unwrap_or(0.0)
+    }
+
     /// Whether every gain is 1 and nothing is aligned: the paper's loop.
     pub fn is_paper(&self) -> bool {
         self.gains.values().flatten().all(|g| *g == Gain::ONE) && self.align.values().all(|a| *a == 0.0)
@@ -193,6 +203,11 @@ impl StepGains {
         for (category, a) in &self.align {
             if !(a.is_finite() && (0.0..=1.0).contains(a)) {
                 return Err(format!("{category}: alignment gain {a} is not within 0..=1"));
+            }
+        }
+        for (category, a) in &self.align_centre {
+            if !(a.is_finite() && (0.0..=1.0).contains(a)) {
+                return Err(format!("{category}: alignment centre share {a} is not within 0..=1"));
             }
         }
         Ok(())
@@ -252,6 +267,7 @@ mod tests {
         let mut gains = StepGains { fitted_on: "test".into(), ..StepGains::paper() };
         gains.gains.insert(Category::Camera, vec![Gain { translation: 0.5, rotation: 0.0, size: 1.0 }]);
         gains.align.insert(Category::Mug, 0.75);
+        gains.align_centre.insert(Category::Mug, 0.5);
         gains.save(&StepGains::path_beside(&weights)).unwrap();
         assert_eq!(StepGains::load_beside(&weights).unwrap(), gains);
 
@@ -262,6 +278,7 @@ mod tests {
             (r#"{"gains": {"teapot": []}}"#, "parsing"),
             (r#"{"gains": {}, "extra": 1}"#, "parsing"),
             (r#"{"gains": {}, "align": {"mug": 1.5}}"#, "alignment gain 1.5"),
+            (r#"{"gains": {}, "align_centre": {"laptop": -0.2}}"#, "centre share -0.2"),
         ] {
             std::fs::write(&bad, text).unwrap();
             let err = StepGains::load(&bad).unwrap_err().to_string();

@@ -143,8 +143,9 @@ impl GeoRefRefiner {
 
     /// Turns each trajectory's last rotation by its category's share of the final
     /// alignment's turn ([`super::align`]), fitted to the category's prior and, where the
-    /// gains say so, to each of its instance shapes, keeping the best fit; detections of
-    /// other categories, or whose points give no fit, keep the network's rotation.
+    /// gains say so, to each of its instance shapes, keeping the best fit, and moves its
+    /// translation by the category's share of the fitted centre's shift; detections of
+    /// other categories, or whose points give no fit, keep the network's pose.
     fn align_last(&self, trajectories: &mut [Result<SampledTrajectory, RefineError>], clouds: &[&[Point3<f32>]], categories: &[Option<Category>]) {
         let jobs: Vec<(usize, Category, f64, Arc<Vec<AlignPrior>>)> = categories
             .iter()
@@ -182,6 +183,7 @@ impl GeoRefRefiner {
             if let Ok(traj) = &mut trajectories[*i] {
                 if let Some(last) = traj.poses.last_mut() {
                     last.rotation = applied_rotation(*category, &last.rotation, &a.rotation, *share);
+                    last.translation += (a.translation - last.translation) * self.gains.align_centre(*category);
                 }
             }
         }
