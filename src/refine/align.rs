@@ -30,6 +30,7 @@
 use super::gains::Gain;
 use super::sampling;
 use crate::geometry::Category;
+use crate::model::CpuMode;
 use crate::priors::Priors;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use crate::synth::surface;
@@ -253,6 +254,7 @@ impl AlignPrior {
 /// From prior point `j`, steps to the graph neighbour nearest `p` while one is nearer,
 /// over the points `seen` marks (all without it); returns the point reached and its
 /// squared distance.
+#[inline(always)]
 fn walk(model: &[Vector3<f64>], graph: &[[u32; GRAPH_K]], seen: Option<&[bool]>, p: &Vector3<f64>, mut j: usize) -> (usize, f64) {
     let mut d = (model[j] - p).norm_squared();
     loop {
@@ -433,8 +435,37 @@ impl Default for Sums {
 }
 
 impl Pass<'_> {
-    /// Matches `q` (updating each point's last match in `matches`) and sums their terms.
+    /// Matches `q` (updating each point's last match in `matches`) and sums their terms,
+    /// compiled for the widest vectors the process's [`CpuMode`] allows: the sums are
+    /// rows of ten products each, which the baseline target runs two lanes at a time.
+    /// Neither level fuses a product with its sum, so every level's sums are the same
+    /// bits.
     fn sums(&self, prior: &AlignPrior, q: &[Vector3<f64>], matches: &mut [usize]) -> Sums {
+        #[cfg(target_arch = "x86_64")]
+        match CpuMode::default() {
+            // SAFETY: `CpuMode::default` is a mode the CPU supports, and Amx implies AVX-512F.
+            CpuMode::Avx512 | CpuMode::Amx => return unsafe { self.sums_avx512(prior, q, matches) },
+            // SAFETY: as above.
+            CpuMode::Avx2 => return unsafe { self.sums_avx2(prior, q, matches) },
+            CpuMode::Portable => {}
+        }
+        self.sums_in(prior, q, matches)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn sums_avx512(&self, prior: &AlignPrior, q: &[Vector3<f64>], matches: &mut [usize]) -> Sums {
+        self.sums_in(prior, q, matches)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sums_avx2(&self, prior: &AlignPrior, q: &[Vector3<f64>], matches: &mut [usize]) -> Sums {
+        self.sums_in(prior, q, matches)
+    }
+
+    #[inline(always)]
+    fn sums_in(&self, prior: &AlignPrior, q: &[Vector3<f64>], matches: &mut [usize]) -> Sums {
         let mut s = Sums::default();
         for (qi, m) in q.iter().zip(matches.iter_mut()) {
             let p = self.ra * qi + self.ta;
@@ -690,6 +721,65 @@ pub fn aligned_rotation(
 mod tests {
     use super::*;
 
+    /// Every number a pass sums, as bits.
+    fn bits(s: &Sums) -> Vec<u64> {
+        let mut v: Vec<f64> = s.h.iter().chain(s.g.iter()).chain(s.plane.iter().flatten()).copied().collect();
+        v.extend([s.sw, s.cost]);
+        v.extend(s.swp.iter().chain(s.swpp.iter()));
+        v.into_iter().map(f64::to_bits).chain([s.near as u64]).collect()
+    }
+
+    #[test]
+    fn every_cpu_level_sums_the_same_bits() {
+        let prior = AlignPrior::new(&shape());
+        let size = Vector3::new(0.1, 0.12, 0.1);
+        let model: Vec<Vector3<f64>> = prior.points.iter().map(|p| p.component_mul(&size)).collect();
+        let coords: Vec<[f64; 3]> = model.iter().map(|m| [m.x, m.y, m.z]).collect();
+        let tree = ImmutableKdTree::new_from_slice(&coords).unwrap();
+        let ra = Rotation3::from_euler_angles(0.1, -0.2, 0.3).into_inner();
+        let ta = Vector3::new(0.004, -0.002, 0.003);
+        let q: Vec<Vector3<f64>> = model.iter().step_by(3).map(|m| m * 1.03 + Vector3::new(0.001, 0.0, -0.002)).collect();
+        for exact in [true, false] {
+            let pass = Pass {
+                ra: &ra,
+                ta: &ta,
+                model: &model,
+                normals: &prior.normals,
+                seen_index: &[],
+                seen: None,
+                tree: &tree,
+                exact,
+                k2: 1e-4,
+                pp: 0.5,
+                near2: 1e-4,
+                tally: true,
+                scale: true,
+                taper: Some(size),
+            };
+            let start: Vec<usize> = (0..q.len()).map(|i| (i * 7) % model.len()).collect();
+            let mut portable_matches = start.clone();
+            let portable = pass.sums_in(&prior, &q, &mut portable_matches);
+            assert!(portable.sw > 0.0 && portable.near > 0, "a pass that sums something");
+            #[cfg(target_arch = "x86_64")]
+            for mode in [CpuMode::Avx2, CpuMode::Avx512] {
+                if !mode.is_supported() {
+                    continue;
+                }
+                let mut matches = start.clone();
+                // SAFETY: the CPU supports the mode's instructions (checked above).
+                let wide = unsafe {
+                    if mode == CpuMode::Avx2 {
+                        pass.sums_avx2(&prior, &q, &mut matches)
+                    } else {
+                        pass.sums_avx512(&prior, &q, &mut matches)
+                    }
+                };
+                assert_eq!(matches, portable_matches, "{mode}, exact {exact}");
+                assert_eq!(bits(&wide), bits(&portable), "{mode}, exact {exact}");
+            }
+        }
+    }
+
     /// An L-shaped "mug" of a cylinder and a box handle: points on its surface.
     fn shape() -> Vec<Vector3<f32>> {
         let mut pts = Vec::new();
@@ -708,8 +798,6 @@ mod tests {
         pts
     }
 
-    /// The observed points of `unit` scaled by `size` and placed at (`rotation`, `t`): its
-    /// camera-facing half.
     /// The points of `unit` at `size`, posed by `rotation` and `t`, that a REAL275 camera
     /// sees: the synthetic renderer's z-buffer, without sensor noise.
     fn seen(unit: &[Vector3<f32>], rotation: &Matrix3<f64>, size: &Vector3<f64>, t: &Vector3<f64>) -> Vec<Point3<f32>> {
