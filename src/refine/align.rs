@@ -107,6 +107,11 @@ impl AlignConfig {
         }
         AlignConfig { taper: true, visibility: true, points: 1024, iterations: 40, kernel_decay: 0.95, ..AlignConfig::default() }
     }
+
+    /// The fit's work in point-iterations, to schedule the longest fits first.
+    pub fn work(&self) -> usize {
+        self.points.saturating_mul(self.iterations)
+    }
 }
 
 impl Default for AlignConfig {

@@ -157,13 +157,15 @@ impl GeoRefRefiner {
                 Some((i, c, share, self.align_shapes(c)?))
             })
             .collect();
-        // One task per (detection, shape): a frame's few detections would leave a worker idle.
-        let fits: Vec<(usize, usize, Option<Alignment>)> = jobs
-            .iter()
-            .enumerate()
-            .flat_map(|(j, (_, _, _, shapes))| (0..shapes.len()).map(move |k| (j, k)))
-            .collect::<Vec<_>>()
+        // One task per (detection, shape): a frame's few detections would leave a worker
+        // idle. The longest first, each its own task: a mug's fit is three times any
+        // other's, and split in halves by index the tasks left one worker waiting for it.
+        let mut tasks: Vec<(usize, usize)> =
+            jobs.iter().enumerate().flat_map(|(j, (_, _, _, shapes))| (0..shapes.len()).map(move |k| (j, k))).collect();
+        tasks.sort_by_key(|&(j, _)| std::cmp::Reverse(AlignConfig::of_category(jobs[j].1).work()));
+        let fits: Vec<(usize, usize, Option<Alignment>)> = tasks
             .into_par_iter()
+            .with_max_len(1)
             .map(|(j, k)| {
                 let (i, category, _, shapes) = &jobs[j];
                 let fit = match &trajectories[*i] {
