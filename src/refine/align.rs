@@ -30,6 +30,7 @@
 use super::gains::Gain;
 use super::sampling;
 use crate::geometry::Category;
+#[cfg(target_arch = "x86_64")]
 use crate::model::CpuMode;
 use crate::priors::Priors;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -443,8 +444,7 @@ impl Pass<'_> {
     /// Matches `q` (updating each point's last match in `matches`) and sums their terms,
     /// compiled for the widest vectors the process's [`CpuMode`] allows: the sums are
     /// rows of ten products each, which the baseline target runs two lanes at a time.
-    /// Neither level fuses a product with its sum, so every level's sums are the same
-    /// bits.
+    /// No level fuses a product with its sum, so every level's sums are the same bits.
     fn sums(&self, prior: &AlignPrior, q: &[Vector3<f64>], matches: &mut [usize]) -> Sums {
         #[cfg(target_arch = "x86_64")]
         match CpuMode::default() {
