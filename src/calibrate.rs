@@ -410,6 +410,20 @@ struct ShareFit {
     errors: Vec<f64>,
 }
 
+/// The share on the grid `1/grid, …, 1` whose `error` is lowest, with that error, ties
+/// to the smaller share; `(at_zero, 0)` when none is lower than `at_zero`.
+fn grid_minimum(cfg: &FitConfig, at_zero: f64, error: impl Fn(f64) -> f64) -> (f64, f64) {
+    let mut best = (at_zero, 0.0);
+    for i in 1..=cfg.grid {
+        let share = i as f64 / cfg.grid as f64;
+        let e = error(share);
+        if e < best.0 - 1e-12 {
+            best = (e, share);
+        }
+    }
+    best
+}
+
 /// The share of the alignment's turn (`before` → `after`) that minimises the mean
 /// truncated rotation error of `samples`, on the grid, ties to the smaller share.
 fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> ShareFit {
@@ -426,14 +440,7 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> ShareFi
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let base = errors(0.0);
     let unchanged = mean(&base);
-    let mut best = (unchanged, 0.0);
-    for i in 1..=cfg.grid {
-        let share = i as f64 / cfg.grid as f64;
-        let e = mean(&errors(share));
-        if e < best.0 - 1e-12 {
-            best = (e, share);
-        }
-    }
+    let best = grid_minimum(cfg, unchanged, |share| mean(&errors(share)));
     let at_best = errors(best.1);
     // The share is kept only if its improvement is more than twice its standard error
     // over these detections (a category whose points barely inform the fit must not
@@ -477,14 +484,7 @@ fn fit_centre_share(samples: &[(Sample, Option<Vector3<f64>>)], cfg: &FitConfig)
     };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let base = errors(0.0);
-    let mut best = (mean(&base), 0.0);
-    for i in 1..=cfg.grid {
-        let share = i as f64 / cfg.grid as f64;
-        let e = mean(&errors(share));
-        if e < best.0 - 1e-12 {
-            best = (e, share);
-        }
-    }
+    let best = grid_minimum(cfg, mean(&base), |share| mean(&errors(share)));
     let gain: Vec<f64> = base.iter().zip(&errors(best.1)).map(|(b, a)| b - a).collect();
     let share = if best.1 > 0.0 && significant(&gain) { best.1 } else { 0.0 };
     (share, [mean(&base), mean(&errors(share)), mean(&errors(1.0))])

@@ -8,6 +8,7 @@ use georef::calibrate::frames_with_truth;
 use georef::geometry::Category;
 use georef::priors::Priors;
 use georef::refine::align::{aligned_rotation_among, AlignConfig, AlignPrior};
+use georef::refine::gains::StepGains;
 use georef::refine::{load_network, GeoRefRefiner, PoseRefiner, RefineOptions};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -24,17 +25,10 @@ fn an_aligned_category_moves_by_its_share_of_the_fitted_centre() {
     let share = gains.align_centre(Category::Laptop);
     assert!(share > 0.0 && gains.align(Category::Laptop) > 0.0, "the shipped gains move a laptop's centre: {gains:?}");
     assert_eq!(gains.align_centre(Category::Bottle), 0.0);
-    let refiner = GeoRefRefiner::new(network, priors.clone(), Device::Cpu).with_step_gains(gains.clone());
-    let (network, _) = load_network(&weights, &Device::Cpu).unwrap();
-    let no_centre = GeoRefRefiner::new(network, priors.clone(), Device::Cpu)
-        .with_step_gains(georef::refine::gains::StepGains { align_centre: BTreeMap::new(), ..gains.clone() });
-    let (network, _) = load_network(&weights, &Device::Cpu).unwrap();
-    let unaligned = GeoRefRefiner::new(network, priors.clone(), Device::Cpu).with_step_gains(georef::refine::gains::StepGains {
-        align: BTreeMap::new(),
-        align_shapes: BTreeMap::new(),
-        align_centre: BTreeMap::new(),
-        ..gains.clone()
-    });
+    // One refiner, its gains switched between the three runs.
+    let mut refiner = GeoRefRefiner::new(network, priors.clone(), Device::Cpu);
+    let no_centre = StepGains { align_centre: BTreeMap::new(), ..gains.clone() };
+    let unaligned = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), ..no_centre.clone() };
 
     let (frames, _) = frames_with_truth(&shipped("bags/bench.mcap")).unwrap();
     let frame = frames
@@ -45,9 +39,11 @@ fn an_aligned_category_moves_by_its_share_of_the_fitted_centre() {
         })
         .expect("a frame with a laptop and a bottle");
     let options = RefineOptions::default();
-    let with = refiner.refine_batch(&frame.camera, &frame.detections, &options);
-    let without = no_centre.refine_batch(&frame.camera, &frame.detections, &options);
-    let net = unaligned.refine_batch(&frame.camera, &frame.detections, &options);
+    let mut run = |g: &StepGains| {
+        refiner.set_step_gains(g.clone());
+        refiner.refine_batch(&frame.camera, &frame.detections, &options)
+    };
+    let (with, without, net) = (run(&gains), run(&no_centre), run(&unaligned));
     let mut moved = 0;
     for (((det, a), b), n) in frame.detections.iter().zip(&with).zip(&without).zip(&net) {
         let (a, b, n) = (a.as_ref().unwrap(), b.as_ref().unwrap(), n.as_ref().unwrap());

@@ -209,6 +209,10 @@ impl StepGains {
             if !(a.is_finite() && (0.0..=1.0).contains(a)) {
                 return Err(format!("{category}: alignment centre share {a} is not within 0..=1"));
             }
+            // The centre comes from the fit the turn runs: without a turn it would be ignored.
+            if *a > 0.0 && self.align(*category) == 0.0 {
+                return Err(format!("{category}: alignment centre share {a} without an alignment share (\"align\")"));
+            }
         }
         Ok(())
     }
@@ -279,6 +283,7 @@ mod tests {
             (r#"{"gains": {}, "extra": 1}"#, "parsing"),
             (r#"{"gains": {}, "align": {"mug": 1.5}}"#, "alignment gain 1.5"),
             (r#"{"gains": {}, "align_centre": {"laptop": -0.2}}"#, "centre share -0.2"),
+            (r#"{"gains": {}, "align_centre": {"laptop": 0.5}}"#, "without an alignment share"),
         ] {
             std::fs::write(&bad, text).unwrap();
             let err = StepGains::load(&bad).unwrap_err().to_string();
