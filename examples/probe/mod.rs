@@ -2,6 +2,9 @@
 //! with its step gains but without the final alignment, and the fit's settings changed
 //! from the environment.
 
+// Each probe includes this module and uses part of it, as tests share `tests/common`.
+#![allow(dead_code)]
+
 use georef::priors::Priors;
 use georef::refine::align::AlignConfig;
 use georef::refine::{load_network, GeoRefRefiner};
