@@ -7,7 +7,9 @@
 //! alignment), of the fitted centre with the shipped shapes and with the lid-turned copies
 //! added (`--lid-deg`, default −8,8,15), and of the network moved by the shipped centre
 //! share towards each; then the median error of the network's size and the median signed
-//! errors of the network's and the fitted centre's translation, in the laptop's axes (cm).
+//! errors of the network's and the fitted centre's translation, in the laptop's axes (cm),
+//! and how many clouds hold points of the table beside the base (the true box's bottom
+//! plane outside its footprint).
 //! A detection's own instance and its turned copies are left out of the shapes, as
 //! `georef calibrate` leaves the instance out.
 //!
@@ -31,6 +33,9 @@ mod probe;
 /// the shipped share, each without and with the turned lids; signed errors (cm).
 struct Row {
     within: [f64; 6],
+    /// Points of the cloud within 1 cm of the true box's bottom plane and outside its
+    /// footprint (the table under it, where the mask leaked), and all points.
+    below: (usize, usize),
     size: Vector3<f64>,
     network: Vector3<f64>,
     centre: Vector3<f64>,
@@ -101,7 +106,15 @@ fn main() -> anyhow::Result<()> {
                 .iter()
                 .find(|m| m.category == laptop && (m.size - truth.size).iter().zip(m.size.iter()).all(|(d, s)| d.abs() <= 1e-3 * s))
                 .map_or_else(|| "(unknown)".to_string(), |m| m.name.clone());
+            let half = truth.size / 2.0;
+            let below = det
+                .points
+                .iter()
+                .map(|p| truth.rotation.transpose() * (p.coords.cast::<f64>() - truth.translation))
+                .filter(|o| (o.y + half.y).abs() < 0.01 && (o.x.abs() > half.x + 0.005 || o.z.abs() > half.z + 0.005))
+                .count();
             by.entry(name).or_default().push(Row {
+                below: (below, det.points.len()),
                 within: [
                     err(net.trajectory[0].translation),
                     err(last.translation),
@@ -117,27 +130,43 @@ fn main() -> anyhow::Result<()> {
         }
     }
     println!("{bag}: laptops within 2 cm, %; lid turns {turns:?}; median errors in the laptop's axes x / y / z, cm");
-    println!("| instance | n | initial | network | fitted centre | with turned lids | shipped share ({share}) | with turned lids | network size | network | fitted centre |");
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|");
+    println!("| instance | n | initial | network | fitted centre | with turned lids | shipped share ({share}) | with turned lids | network size | network | fitted centre | table beside the base |");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|---|");
     let mut all: Vec<&Row> = Vec::new();
     let pct = |rows: &[&Row], k: usize| 100.0 * rows.iter().filter(|r| r.within[k] < 2.0).count() as f64 / rows.len().max(1) as f64;
     let axes = |rows: &[&Row], f: &dyn Fn(&Row) -> Vector3<f64>| {
         (0..3).map(|a| format!("{:+.2}", median(rows.iter().map(|r| f(r)[a]).collect()))).collect::<Vec<_>>().join(" / ")
     };
+    // The share of detections with at least 20 points below the base, and the median
+    // share of a cloud's points there.
+    let below = |rows: &[&Row]| {
+        let with = rows.iter().filter(|r| r.below.0 >= 20).count();
+        let share = median(rows.iter().map(|r| 100.0 * r.below.0 as f64 / r.below.1.max(1) as f64).collect());
+        format!("{:.0} % of detections; {share:.1} % of points", 100.0 * with as f64 / rows.len().max(1) as f64)
+    };
     for (name, rows) in &by {
         let rows: Vec<&Row> = rows.iter().collect();
         let cols: Vec<String> = (0..6).map(|k| format!("{:.1}", pct(&rows, k))).collect();
         println!(
-            "| {name} | {} | {} | {} | {} | {} |",
+            "| {name} | {} | {} | {} | {} | {} | {} |",
             rows.len(),
             cols.join(" | "),
             axes(&rows, &|r| r.size),
             axes(&rows, &|r| r.network),
-            axes(&rows, &|r| r.centre)
+            axes(&rows, &|r| r.centre),
+            below(&rows)
         );
         all.extend(rows);
     }
     let cols: Vec<String> = (0..6).map(|k| format!("{:.1}", pct(&all, k))).collect();
-    println!("| all | {} | {} | {} | {} | {} |", all.len(), cols.join(" | "), axes(&all, &|r| r.size), axes(&all, &|r| r.network), axes(&all, &|r| r.centre));
+    println!(
+        "| all | {} | {} | {} | {} | {} | {} |",
+        all.len(),
+        cols.join(" | "),
+        axes(&all, &|r| r.size),
+        axes(&all, &|r| r.network),
+        axes(&all, &|r| r.centre),
+        below(&all)
+    );
     Ok(())
 }
