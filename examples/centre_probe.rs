@@ -21,6 +21,8 @@ use std::path::Path;
 
 mod probe;
 
+use probe::median;
+
 /// Per detection: the errors (cm) of the initial estimate, of steps 1–4, of the fitted
 /// centre and of the shipped share; the signed last-step error in camera and object axes.
 #[derive(Default)]
@@ -28,12 +30,6 @@ struct Rows {
     errors: Vec<[f64; 7]>,
     camera: Vec<Vector3<f64>>,
     object: Vec<Vector3<f64>>,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.retain(|x| x.is_finite());
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 fn main() -> anyhow::Result<()> {

@@ -29,21 +29,18 @@ use std::path::Path;
 
 mod probe;
 
+use probe::median;
+
 /// One detection: errors (cm) of the initial estimate, the network, the fitted centre and
 /// the shipped share, each without and with the turned lids; signed errors (cm).
 struct Row {
     within: [f64; 6],
     /// Points of the cloud within 1 cm of the true box's bottom plane and outside its
     /// footprint (the table under it, where the mask leaked), and all points.
-    below: (usize, usize),
+    table: (usize, usize),
     size: Vector3<f64>,
     network: Vector3<f64>,
     centre: Vector3<f64>,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -107,14 +104,14 @@ fn main() -> anyhow::Result<()> {
                 .find(|m| m.category == laptop && (m.size - truth.size).iter().zip(m.size.iter()).all(|(d, s)| d.abs() <= 1e-3 * s))
                 .map_or_else(|| "(unknown)".to_string(), |m| m.name.clone());
             let half = truth.size / 2.0;
-            let below = det
+            let table = det
                 .points
                 .iter()
                 .map(|p| truth.rotation.transpose() * (p.coords.cast::<f64>() - truth.translation))
                 .filter(|o| (o.y + half.y).abs() < 0.01 && (o.x.abs() > half.x + 0.005 || o.z.abs() > half.z + 0.005))
                 .count();
             by.entry(name).or_default().push(Row {
-                below: (below, det.points.len()),
+                table: (table, det.points.len()),
                 within: [
                     err(net.trajectory[0].translation),
                     err(last.translation),
@@ -137,36 +134,30 @@ fn main() -> anyhow::Result<()> {
     let axes = |rows: &[&Row], f: &dyn Fn(&Row) -> Vector3<f64>| {
         (0..3).map(|a| format!("{:+.2}", median(rows.iter().map(|r| f(r)[a]).collect()))).collect::<Vec<_>>().join(" / ")
     };
-    // The share of detections with at least 20 points below the base, and the median
-    // share of a cloud's points there.
-    let below = |rows: &[&Row]| {
-        let with = rows.iter().filter(|r| r.below.0 >= 20).count();
-        let share = median(rows.iter().map(|r| 100.0 * r.below.0 as f64 / r.below.1.max(1) as f64).collect());
+    // The share of detections with at least 20 points of the table, and the median share
+    // of a cloud's points that are.
+    let table = |rows: &[&Row]| {
+        let with = rows.iter().filter(|r| r.table.0 >= 20).count();
+        let share = median(rows.iter().map(|r| 100.0 * r.table.0 as f64 / r.table.1.max(1) as f64).collect());
         format!("{:.0} % of detections; {share:.1} % of points", 100.0 * with as f64 / rows.len().max(1) as f64)
     };
-    for (name, rows) in &by {
-        let rows: Vec<&Row> = rows.iter().collect();
-        let cols: Vec<String> = (0..6).map(|k| format!("{:.1}", pct(&rows, k))).collect();
+    let line = |name: &str, rows: &[&Row]| {
+        let cols: Vec<String> = (0..6).map(|k| format!("{:.1}", pct(rows, k))).collect();
         println!(
             "| {name} | {} | {} | {} | {} | {} | {} |",
             rows.len(),
             cols.join(" | "),
-            axes(&rows, &|r| r.size),
-            axes(&rows, &|r| r.network),
-            axes(&rows, &|r| r.centre),
-            below(&rows)
+            axes(rows, &|r| r.size),
+            axes(rows, &|r| r.network),
+            axes(rows, &|r| r.centre),
+            table(rows)
         );
+    };
+    for (name, rows) in &by {
+        let rows: Vec<&Row> = rows.iter().collect();
+        line(name, &rows);
         all.extend(rows);
     }
-    let cols: Vec<String> = (0..6).map(|k| format!("{:.1}", pct(&all, k))).collect();
-    println!(
-        "| all | {} | {} | {} | {} | {} | {} |",
-        all.len(),
-        cols.join(" | "),
-        axes(&all, &|r| r.size),
-        axes(&all, &|r| r.network),
-        axes(&all, &|r| r.centre),
-        below(&all)
-    );
+    line("all", &all);
     Ok(())
 }

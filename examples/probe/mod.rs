@@ -1,6 +1,6 @@
-//! What the alignment probes (`align_probe`, `shapes_probe`) share: the shipped network
-//! with its step gains but without the final alignment, and the fit's settings changed
-//! from the environment.
+//! What the alignment probes (`align_probe`, `shapes_probe`, `centre_probe`,
+//! `laptop_probe`) share: the shipped network with its step gains but without the final
+//! alignment, the fit's settings changed from the environment, and a median.
 
 // Each probe includes this module and uses part of it, as tests share `tests/common`.
 #![allow(dead_code)]
@@ -46,4 +46,11 @@ pub fn from_env(mut cfg: AlignConfig) -> anyhow::Result<AlignConfig> {
         cfg.taper_prior = w.parse()?;
     }
     Ok(cfg)
+}
+
+/// The median of the finite values (NaN when there are none).
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
