@@ -1,6 +1,7 @@
 //! Fitting the refiner's step gains ([`crate::refine::gains`]) on bags with ground truth,
 //! then each category's share of the final alignment's turn and whether its alignment
-//! fits the instance shapes too ([`fit_alignment`]).
+//! fits the instance shapes too ([`fit_alignment`]), then whether and how its box is grown
+//! to hold the observed points ([`fit_extent`]).
 //!
 //! Step by step, for each category: run the refiner with the gains already fitted for the
 //! earlier steps, take every detection's estimate before the step and the network's full
@@ -16,7 +17,7 @@
 //! id, as `georef synth` writes them.
 
 use crate::bag::{BagError, BagInput};
-use crate::eval::rotation_error_deg;
+use crate::eval::{box_iou, rotation_error_deg};
 use crate::frame::{parse_ground_truth, GroundTruthObject, Pairer, TOPIC_CAMERA_INFO, TOPIC_DETECTIONS, TOPIC_GROUND_TRUTH, TOPIC_OBJECT_CLOUDS};
 use crate::geometry::{Camera, Category, PoseEstimate};
 use crate::msgs::georef_msgs::ObjectCloudArray;
@@ -24,9 +25,10 @@ use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::priors::InstanceShape;
 use crate::refine::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, AlignConfig, AlignPrior, Alignment};
+use crate::refine::extent::Extent;
 use crate::refine::gains::{Gain, StepGains};
 use crate::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
-use nalgebra::Vector3;
+use nalgebra::{Point3, Vector3};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -289,15 +291,16 @@ pub fn own_shape(shapes: &[InstanceShape], size: &Vector3<f64>) -> Option<usize>
 /// variant's best share, they lower the mean truncated rotation error by more than twice
 /// its standard error; then the share in `0..=1` that minimises that error is chosen,
 /// ties going to the smaller share (an alignment that does not help is not run). Returns
-/// `gains` with the fitted shares and shape choices.
+/// `gains` with the fitted shares and shape choices, and every detection refined to the
+/// end with them ([`Finished`], for [`fit_extent`]).
 pub fn fit_alignment(
     refiner: GeoRefRefiner,
     frames: &[TruthFrame],
     gains: StepGains,
     cfg: &FitConfig,
-) -> Result<(GeoRefRefiner, StepGains, Vec<AlignFit>), CalibrateError> {
+) -> Result<(StepGains, Vec<AlignFit>, Vec<Finished>), CalibrateError> {
     let options = RefineOptions { iterations: cfg.steps, seed: 0, first_step: 1 };
-    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), align_centre: BTreeMap::new(), ..gains.clone() };
+    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), align_centre: BTreeMap::new(), extent: BTreeMap::new(), ..gains.clone() };
     let refiner = refiner.with_step_gains(plain.clone());
     let priors = refiner.priors();
     // Per category: the prior, then each instance shape.
@@ -306,7 +309,7 @@ pub fn fit_alignment(
     // Each detection's sample with the prior's fit, and the prior's and the best other
     // shape's fits (for the margin) when the category has shapes.
     type Fits = (Option<Alignment>, Option<(usize, Alignment)>);
-    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<Alignment>, Option<Fits>)>> = BTreeMap::new();
+    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<Alignment>, Option<Fits>, Vec<Point3<f32>>)>> = BTreeMap::new();
     let mut left_out: BTreeMap<Category, usize> = BTreeMap::new();
     for frame in frames {
         let results = refiner.refine_batch(&frame.camera, &frame.detections, &options);
@@ -325,26 +328,27 @@ pub fn fit_alignment(
                 (prior, best_fit(others.map(|(k, s)| (k, fit(s)))))
             });
             let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
-            by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, prior, with_shapes));
+            by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, prior, with_shapes, det.points.clone()));
         }
     }
     if by_category.is_empty() {
         return Err(CalibrateError::NoData);
     }
     let mut out = plain;
-    let mut fits = Vec::new();
+    let (mut fits, mut finished) = (Vec::new(), Vec::new());
     for (category, samples) in by_category {
         if samples.len() < cfg.min_detections {
+            finished.extend(samples.iter().map(|(s, _, _, cloud)| Finished { category, pose: s.before, truth: s.truth, y_symmetric: s.y_symmetric, cloud: cloud.clone() }));
             continue;
         }
-        let prior: Vec<Sample> = samples.iter().map(|(s, _, _)| s.clone()).collect();
+        let prior: Vec<Sample> = samples.iter().map(|(s, _, _, _)| s.clone()).collect();
         let ShareFit { fit: mut chosen, errors: prior_errors } = fit_share(category, &prior, cfg);
         // With the shapes: at each margin of the grid the detections' rotations, and the
         // margin whose best share fits best (ties to the smaller margin).
         let with_margin = |margin: f64| -> Option<Vec<Sample>> {
             samples
                 .iter()
-                .map(|(s, _, w)| {
+                .map(|(s, _, w, _)| {
                     let (prior, shape) = (*w)?;
                     let rotation = chosen_fit(prior, shape, margin).map_or(s.before.rotation, |(_, a)| a.rotation);
                     Some(Sample { after: PoseEstimate { rotation, ..s.before }, ..s.clone() })
@@ -371,27 +375,138 @@ pub fn fit_alignment(
                 out.align_shapes.insert(category, chosen.margin);
             }
             // The centre of the fit the refiner will use: the shapes' at the margin, or the prior's.
-            let centres: Vec<(Sample, Option<Vector3<f64>>)> = samples
+            let used: Vec<Option<Alignment>> = samples
                 .iter()
-                .map(|(s, prior, w)| {
-                    let fit = match (chosen.shapes, w) {
-                        (true, Some((p, shape))) => chosen_fit(*p, *shape, chosen.margin).map(|(_, a)| a),
-                        _ => *prior,
-                    };
-                    (s.clone(), fit.map(|a| a.translation))
+                .map(|(_, prior, w, _)| match (chosen.shapes, w) {
+                    (true, Some((p, shape))) => chosen_fit(*p, *shape, chosen.margin).map(|(_, a)| a),
+                    _ => *prior,
                 })
                 .collect();
+            let centres: Vec<(Sample, Option<Vector3<f64>>)> =
+                samples.iter().zip(&used).map(|((s, _, _, _), fit)| (s.clone(), fit.map(|a| a.translation))).collect();
             let (share, errors) = fit_centre_share(&centres, cfg);
             if share > 0.0 {
                 out.align_centre.insert(category, share);
             }
             chosen.centre = share;
             chosen.centre_errors = errors;
+            // The poses the refiner will return: the turn's share and the centre's, as
+            // `GeoRefRefiner` applies them.
+            for ((s, _, _, cloud), fit) in samples.iter().zip(&used) {
+                let pose = fit.map_or(s.before, |a| PoseEstimate {
+                    rotation: applied_rotation(category, &s.before.rotation, &a.rotation, chosen.gain),
+                    translation: s.before.translation + (a.translation - s.before.translation) * share,
+                    size: s.before.size,
+                });
+                finished.push(Finished { category, pose, truth: s.truth, y_symmetric: s.y_symmetric, cloud: cloud.clone() });
+            }
+        } else {
+            finished.extend(samples.iter().map(|(s, _, _, cloud)| Finished { category, pose: s.before, truth: s.truth, y_symmetric: s.y_symmetric, cloud: cloud.clone() }));
         }
         fits.push(chosen);
     }
-    let refiner = refiner.with_step_gains(out.clone());
-    Ok((refiner, out, fits))
+    Ok((out, fits, finished))
+}
+
+/// One detection refined to the end as the refiner will refine it with the fitted gains
+/// and alignment (each detection's own instance left out of its fit), with its truth and
+/// its observed points: what [`fit_extent`] grows.
+#[derive(Debug, Clone)]
+pub struct Finished {
+    /// The category.
+    pub category: Category,
+    /// The pose after the last step and the final alignment.
+    pub pose: PoseEstimate,
+    /// The ground truth.
+    pub truth: PoseEstimate,
+    /// Whether its rotation about y is free (as [`rotation_error_deg`] and [`box_iou`] score it).
+    pub y_symmetric: bool,
+    /// The observed points (camera frame).
+    pub cloud: Vec<Point3<f32>>,
+}
+
+/// The settings [`fit_extent`] tries: quantiles × gates.
+pub const EXTENT_QUANTILES: [f64; 3] = [0.01, 0.02, 0.05];
+/// See [`EXTENT_QUANTILES`].
+pub const EXTENT_GATES: [f64; 3] = [1.15, 1.3, 1.5];
+
+/// The fit of one category's box growth ([`crate::refine::extent`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExtentFit {
+    /// The category.
+    pub category: Category,
+    /// Detections the fit used.
+    pub n: usize,
+    /// The settings chosen (`None`: the box is kept).
+    pub extent: Option<Extent>,
+    /// Mean truncated translation errors (cm) with the box kept, and grown with the best
+    /// settings of the grid (whether or not they are kept).
+    pub translation: [f64; 2],
+    /// Mean box errors, 1 − the benchmark's 3D IoU ([`box_iou`]), the same two ways.
+    pub box_error: [f64; 2],
+    /// The shares of boxes with an IoU of at least 0.75 (the benchmark's IoU75), the same
+    /// two ways.
+    pub iou75: [f64; 2],
+}
+
+/// For each category with a definite orientation, of the settings of the grid
+/// ([`EXTENT_QUANTILES`] × [`EXTENT_GATES`]) whose grown boxes do not raise the mean box
+/// error (1 − the benchmark's IoU), those that give the lowest mean truncated translation
+/// error, kept only if they lower it by more than twice the standard error of the paired
+/// differences; ties go to the earlier settings.
+///
+/// A body of revolution (bottle, bowl, can) is left out: its box's x and z faces lie
+/// where the network happened to turn it about its axis, not on sides of the object, and
+/// its size is its height and one diameter, which a face-by-face growth does not keep
+/// equal (docs/training.md, "Session 25").
+pub fn fit_extent(finished: &[Finished], cfg: &FitConfig) -> (BTreeMap<Category, Extent>, Vec<ExtentFit>) {
+    let mut by_category: BTreeMap<Category, Vec<&Finished>> = BTreeMap::new();
+    for f in finished {
+        by_category.entry(f.category).or_default().push(f);
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let (mut chosen, mut fits) = (BTreeMap::new(), Vec::new());
+    for (category, samples) in by_category {
+        if samples.len() < cfg.min_detections || category.is_y_symmetric() {
+            continue;
+        }
+        // Each detection's truncated translation error, the mean box error and the IoU75 share.
+        let errors = |extent: Option<&Extent>| -> (Vec<f64>, f64, f64) {
+            let poses: Vec<PoseEstimate> = samples.iter().map(|f| extent.map_or(f.pose, |e| e.contain(&f.cloud, &f.pose))).collect();
+            let t = poses.iter().zip(&samples).map(|(p, f)| ((p.translation - f.truth.translation).norm() * 100.0).min(cfg.translation_cap_cm)).collect();
+            let iou: Vec<f64> = poses.iter().zip(&samples).map(|(p, f)| box_iou(p, &f.truth, f.y_symmetric)).collect();
+            let box_error: Vec<f64> = iou.iter().map(|i| 1.0 - i).collect();
+            (t, mean(&box_error), iou.iter().filter(|i| **i >= 0.75).count() as f64 / iou.len() as f64)
+        };
+        let (kept, kept_box, kept_75) = errors(None);
+        let grid = EXTENT_QUANTILES.iter().flat_map(|&quantile| EXTENT_GATES.iter().map(move |&gate| Extent { quantile, gate }));
+        let mut best: Option<(Extent, Vec<f64>, f64, f64)> = None;
+        for extent in grid {
+            let (t, b, i75) = errors(Some(&extent));
+            if b <= kept_box && best.as_ref().is_none_or(|(_, bt, _, _)| mean(&t) < mean(bt) - 1e-12) {
+                best = Some((extent, t, b, i75));
+            }
+        }
+        let Some((extent, grown, grown_box, grown_75)) = best else {
+            let (t, b, i) = ([mean(&kept); 2], [kept_box; 2], [kept_75; 2]);
+            fits.push(ExtentFit { category, n: samples.len(), extent: None, translation: t, box_error: b, iou75: i });
+            continue;
+        };
+        let d: Vec<f64> = kept.iter().zip(&grown).map(|(k, g)| k - g).collect();
+        let use_it = significant(&d);
+        if use_it {
+            chosen.insert(category, extent);
+        }
+        fits.push(ExtentFit {
+            category,
+            n: samples.len(),
+            extent: use_it.then_some(extent),
+            translation: [mean(&kept), mean(&grown)],
+            box_error: [kept_box, grown_box],
+            iou75: [kept_75, grown_75],
+        });
+    }
+    (chosen, fits)
 }
 
 /// Whether the mean of `d` exceeds twice its standard error.
@@ -662,5 +777,40 @@ mod tests {
         let (share, errors) = fit_centre_share(&noise, &cfg);
         assert_eq!(share, 0.0);
         assert_eq!(errors[1], errors[0]);
+    }
+    #[test]
+    fn a_box_too_short_for_its_points_is_grown_and_a_body_of_revolution_is_not_tried() {
+        // The true box reaches 3 cm past the estimate's +x face (a lens the network did not
+        // see in training); the points cover the true box's faces, with a little noise.
+        let finished = |category: Category, k: usize| -> Finished {
+            let truth = PoseEstimate { translation: Vector3::new(0.01 * k as f64 / 40.0, 0.0, 1.0), ..pose(0.0, 0.0, 0.1) };
+            let estimate = PoseEstimate {
+                translation: truth.translation - Vector3::new(0.015, 0.0, 0.0),
+                size: Vector3::new(0.07, 0.1, 0.1),
+                ..truth
+            };
+            let cloud = (0..400)
+                .map(|i| {
+                    let f = |m: usize| ((i * m) % 97) as f64 / 96.0 - 0.5;
+                    let jitter = 0.0005 * (((i * 7 + k) % 5) as f64 - 2.0);
+                    Point3::from((truth.translation + truth.size.component_mul(&Vector3::new(f(1), f(13), f(29))) + Vector3::repeat(jitter)).cast::<f32>())
+                })
+                .collect();
+            Finished { category, pose: estimate, truth, y_symmetric: category.is_y_symmetric(), cloud }
+        };
+        let samples: Vec<Finished> =
+            (0..40).flat_map(|k| [finished(Category::Camera, k), finished(Category::Bottle, k)]).collect();
+        let (chosen, fits) = fit_extent(&samples, &FitConfig::default());
+        let camera = chosen.get(&Category::Camera).expect("the camera's box is grown");
+        assert!(camera.check().is_ok());
+        let fit = fits.iter().find(|f| f.category == Category::Camera).unwrap();
+        // The gate bounds a face's move to (gate − 1) half-sizes: the 3 cm are not all recovered.
+        assert!(fit.translation[1] < 0.6 * fit.translation[0], "{fit:?}");
+        assert!(fit.box_error[1] < fit.box_error[0], "{fit:?}");
+        assert!(!chosen.contains_key(&Category::Bottle) && fits.iter().all(|f| f.category != Category::Bottle));
+        // A box that already holds its points gets nothing.
+        let held: Vec<Finished> = (0..40).map(|k| Finished { pose: finished(Category::Laptop, k).truth, ..finished(Category::Laptop, k) }).collect();
+        let (chosen, _) = fit_extent(&held, &FitConfig::default());
+        assert!(chosen.is_empty(), "{chosen:?}");
     }
 }

@@ -22,6 +22,8 @@ fn an_aligned_category_moves_by_its_share_of_the_fitted_centre() {
     let weights = shipped("config/models/georef.safetensors");
     let priors = Priors::load_dir(&Priors::shipped_dir()).unwrap();
     let (network, gains) = load_network(&weights, &Device::Cpu).unwrap();
+    // The box's growth after the alignment moves centres too (tests/extent.rs).
+    let gains = StepGains { extent: BTreeMap::new(), ..gains };
     let share = gains.align_centre(Category::Laptop);
     assert!(share > 0.0 && gains.align(Category::Laptop) > 0.0, "the shipped gains move a laptop's centre: {gains:?}");
     assert_eq!(gains.align_centre(Category::Bottle), 0.0);

@@ -1,10 +1,10 @@
-//! `georef calibrate --bag VAL.mcap --model M.safetensors`: fit the refiner's step gains
-//! and final-alignment shares (`refine::gains`) on bags with ground truth and write them
-//! beside the weights.
+//! `georef calibrate --bag VAL.mcap --model M.safetensors`: fit the refiner's step gains,
+//! final-alignment shares and box growth (`refine::gains`) on bags with ground truth and
+//! write them beside the weights.
 
 use anyhow::{ensure, Context};
 use georef::atomic::refuse_overwriting;
-use georef::calibrate::{fit_alignment, fit_gains, frames_with_truth, FitConfig};
+use georef::calibrate::{fit_alignment, fit_extent, fit_gains, frames_with_truth, FitConfig};
 use georef::refine::gains::StepGains;
 use georef::refine::GeoRefRefiner;
 use std::path::PathBuf;
@@ -70,7 +70,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             col(2)
         );
     }
-    let (_, mut gains, aligns) = fit_alignment(refiner, &frames, gains, &cfg)?;
+    let (mut gains, aligns, finished) = fit_alignment(refiner, &frames, gains, &cfg)?;
     println!(
         "the final alignment's share of its turn, and the mean rotation error after step {} (°, truncated at {}): not aligned → fitted share → whole turn; \
          its share of the fitted centre's shift, and the mean translation error (cm, truncated at {}): network → fitted share → whole shift",
@@ -100,6 +100,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             a.left_out,
             a.centre,
             centre
+        );
+    }
+    let (extent, extents) = fit_extent(&finished, &cfg);
+    gains.extent = extent;
+    println!(
+        "the box grown to hold the observed points: mean translation error (cm, truncated at {}) and mean box error (1 − the benchmark's 3D IoU), share at IoU75, \
+         box kept → grown with the best quantile and gate of those that do not raise the box error (used when the translation gains by more than 2 standard errors; \
+         not tried for the bodies of revolution)",
+        cfg.translation_cap_cm
+    );
+    println!("{:<7} {:>4}  {:>8}  {:>4}  {:>14}  {:>14}  {:>14}", "class", "n", "quantile", "gate", "translation cm", "box error", "IoU75");
+    for e in &extents {
+        let (q, g) = e.extent.map_or_else(|| ("-".to_string(), "-".to_string()), |x| (format!("{:.2}", x.quantile), format!("{:.2}", x.gate)));
+        println!(
+            "{:<7} {:>4}  {:>8}  {:>4}  {:>14}  {:>14}  {:>14}",
+            e.category.name(),
+            e.n,
+            q,
+            g,
+            format!("{:.3}→{:.3}", e.translation[0], e.translation[1]),
+            format!("{:.3}→{:.3}", e.box_error[0], e.box_error[1]),
+            format!("{:.3}→{:.3}", e.iou75[0], e.iou75[1])
         );
     }
     let names: Vec<String> = args.bags.iter().map(|b| b.file_name().map_or_else(|| b.display().to_string(), |n| n.to_string_lossy().into_owned())).collect();

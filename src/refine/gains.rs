@@ -15,6 +15,7 @@
 //! [`crate::calibrate`]) and shipped as `<stem>.steps.json` beside the weights; without
 //! that file every gain is 1.
 
+use super::extent::Extent;
 use crate::geometry::Category;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -106,6 +107,10 @@ pub struct StepGains {
     /// network's translation is kept.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub align_centre: BTreeMap<Category, f64>,
+    /// The categories whose box is grown after the last step to hold the observed points
+    /// ([`super::extent`]), with the settings; the others keep the box they have.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub extent: BTreeMap<Category, Extent>,
 }
 
 /// Why a gains file could not be used.
@@ -161,9 +166,9 @@ impl StepGains {
         self.align_centre.get(&category).copied().unwrap_or(0.0)
     }
 
-    /// Whether every gain is 1 and nothing is aligned: the paper's loop.
+    /// Whether every gain is 1, nothing is aligned and no box is grown: the paper's loop.
     pub fn is_paper(&self) -> bool {
-        self.gains.values().flatten().all(|g| *g == Gain::ONE) && self.align.values().all(|a| *a == 0.0)
+        self.gains.values().flatten().all(|g| *g == Gain::ONE) && self.align.values().all(|a| *a == 0.0) && self.extent.is_empty()
     }
 
     /// The gains file that belongs to a weights file: `<stem>.steps.json` beside it.
@@ -213,6 +218,9 @@ impl StepGains {
             if *a > 0.0 && self.align(*category) == 0.0 {
                 return Err(format!("{category}: alignment centre share {a} without an alignment share (\"align\")"));
             }
+        }
+        for (category, e) in &self.extent {
+            e.check().map_err(|reason| format!("{category}: {reason}"))?;
         }
         Ok(())
     }
@@ -272,6 +280,8 @@ mod tests {
         gains.gains.insert(Category::Camera, vec![Gain { translation: 0.5, rotation: 0.0, size: 1.0 }]);
         gains.align.insert(Category::Mug, 0.75);
         gains.align_centre.insert(Category::Mug, 0.5);
+        gains.extent.insert(Category::Camera, Extent { quantile: 0.02, gate: 1.3 });
+        assert!(!gains.is_paper());
         gains.save(&StepGains::path_beside(&weights)).unwrap();
         assert_eq!(StepGains::load_beside(&weights).unwrap(), gains);
 
@@ -284,6 +294,8 @@ mod tests {
             (r#"{"gains": {}, "align": {"mug": 1.5}}"#, "alignment gain 1.5"),
             (r#"{"gains": {}, "align_centre": {"laptop": -0.2}}"#, "centre share -0.2"),
             (r#"{"gains": {}, "align_centre": {"laptop": 0.5}}"#, "without an alignment share"),
+            (r#"{"gains": {}, "extent": {"camera": {"quantile": 0.5, "gate": 1.3}}}"#, "camera: extent quantile 0.5"),
+            (r#"{"gains": {}, "extent": {"camera": {"quantile": 0.02}}}"#, "parsing"),
         ] {
             std::fs::write(&bad, text).unwrap();
             let err = StepGains::load(&bad).unwrap_err().to_string();

@@ -191,6 +191,17 @@ impl GeoRefRefiner {
         }
     }
 
+    /// Grows each trajectory's last box to hold its observed points ([`super::extent`]),
+    /// for the categories the gains name; the others keep their box.
+    fn contain_last(&self, trajectories: &mut [Result<SampledTrajectory, RefineError>], clouds: &[&[Point3<f32>]], categories: &[Option<Category>]) {
+        for ((traj, cloud), category) in trajectories.iter_mut().zip(clouds).zip(categories) {
+            let (Ok(traj), Some(extent)) = (traj, category.and_then(|c| self.gains.extent.get(&c))) else { continue };
+            if let Some(last) = traj.poses.last_mut() {
+                *last = extent.contain(cloud, last);
+            }
+        }
+    }
+
     fn read_priors(&self) -> std::sync::RwLockReadGuard<'_, Priors> {
         // `Priors::set` changes the map only after the file checked out, so a panic
         // while the lock was held cannot leave a half-written prior: poison is harmless.
@@ -499,6 +510,7 @@ impl PoseRefiner for GeoRefRefiner {
         // bags/sequence.mcap).
         if options.iterations > 0 && options.first_step == 1 {
             self.align_last(&mut trajectories, &clouds, &categories);
+            self.contain_last(&mut trajectories, &clouds, &categories);
         }
         let mut refined = trajectories.into_iter().zip(&inputs);
         let priors = self.read_priors();

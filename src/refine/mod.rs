@@ -8,6 +8,7 @@
 
 pub mod align;
 pub mod chain;
+pub mod extent;
 pub mod fit;
 pub mod gains;
 mod georef;
