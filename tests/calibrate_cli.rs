@@ -54,15 +54,42 @@ fn gains_are_fitted_written_beside_the_weights_and_used_by_replay_unless_paper_s
     if let Some(laptop) = per_category.get("laptop") {
         assert!(laptop[2]["translation"].as_f64().unwrap() < 0.9, "{laptop}");
     }
-    // Every printed row: the fitted gain is never worse than no update or the whole one.
+    // Every printed row of three errors: the fitted gain or share is never worse than none
+    // or the whole one.
     let categories = ["bottle", "bowl", "camera", "can", "laptop", "mug"];
     let rows: Vec<&str> = table.lines().filter(|l| l.split_whitespace().next().is_some_and(|w| categories.contains(&w))).collect();
     assert!(!rows.is_empty(), "{table}");
-    for row in rows {
-        for cell in row.split_whitespace().filter(|c| c.contains('→')) {
+    for row in &rows {
+        for cell in row.split_whitespace().filter(|c| c.matches('→').count() == 2) {
             let v: Vec<f64> = cell.split('→').map(|x| x.parse().unwrap()).collect();
             assert!(v[1] <= v[0] + 1e-9 && v[1] <= v[2] + 1e-9, "{row}");
         }
+    }
+    // The grown box's rows (class, n, quantile, gate, translation, box error, IoU75): only
+    // the categories with a definite orientation are tried; a setting is written as
+    // printed, lowers the translation error and does not raise the box error.
+    let extent_rows: Vec<Vec<&str>> = rows
+        .iter()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|w| w.len() == 7 && w[4..].iter().all(|c| c.matches('→').count() == 1))
+        .collect();
+    assert!(!extent_rows.is_empty(), "{table}");
+    for w in &extent_rows {
+        assert!(["camera", "laptop", "mug"].contains(&w[0]), "{w:?}");
+        let pair = |c: &str| -> (f64, f64) {
+            let v: Vec<f64> = c.split('→').map(|x| x.parse().unwrap()).collect();
+            (v[0], v[1])
+        };
+        let written = gains.get("extent").and_then(|e| e.get(w[0]));
+        if w[2] == "-" {
+            assert!(written.is_none(), "{w:?} against {gains}");
+            continue;
+        }
+        let (t, b) = (pair(w[4]), pair(w[5]));
+        assert!(t.1 < t.0 && b.1 <= b.0 + 1e-9, "{w:?}");
+        let written = written.unwrap_or_else(|| panic!("{w:?} not written: {gains}"));
+        assert!((written["quantile"].as_f64().unwrap() - w[2].parse::<f64>().unwrap()).abs() < 0.005, "{w:?}");
+        assert!((written["gate"].as_f64().unwrap() - w[3].parse::<f64>().unwrap()).abs() < 0.005, "{w:?}");
     }
 
     // The alignment's rows: every detection of a train instance had its own instance
