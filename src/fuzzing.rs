@@ -161,7 +161,9 @@ pub fn track(data: &[u8]) {
 /// prior and the category's settings (a mug's fits the taper), and, when the category
 /// byte's high bit is set, the choice among the prior and the category's shipped instance
 /// shapes ([`crate::refine::align::aligned_rotation_among`]): a rotation it returns must be
-/// finite and proper, its statistics and fitted centre finite, its cost within 0..=1.
+/// finite and proper, its statistics and fitted centre finite, its cost within 0..=1; and
+/// the box grown to hold the same cloud ([`crate::refine::extent::Extent::contain`]) keeps
+/// the rotation, and from a finite box with a positive size is finite and no smaller.
 pub fn align(data: &[u8]) {
     use crate::geometry::Category;
     use crate::refine::align::{aligned_rotation, aligned_rotation_among, AlignConfig, AlignPrior, Alignment};
@@ -212,6 +214,15 @@ pub fn align(data: &[u8]) {
             assert!(k < refs.len(), "shape {k} of {}", refs.len());
             check(&a);
         }
+    }
+    // The box grown after the alignment: the same pose and cloud, settings from the flag byte.
+    let extent = crate::refine::extent::Extent { quantile: [0.0, 0.01, 0.05, 0.25][(c & 3) as usize], gate: 1.0 + f64::from((c >> 2) & 7) / 3.5 };
+    let pose = crate::geometry::PoseEstimate { rotation, translation: t, size: s };
+    let grown = extent.contain(&cloud, &pose);
+    assert_eq!(grown.rotation, pose.rotation, "the growth turned the box");
+    if t.iter().chain(s.iter()).all(|x| x.is_finite()) && s.iter().all(|x| *x > 0.0) {
+        assert!(grown.translation.iter().chain(grown.size.iter()).all(|x| x.is_finite()), "a grown box that is not finite: {grown:?}");
+        assert!((0..3).all(|a| grown.size[a] >= pose.size[a]), "a box shrunk: {pose:?} → {grown:?}");
     }
 }
 
