@@ -309,7 +309,8 @@ pub fn fit_alignment(
     // Each detection's sample with the prior's fit, and the prior's and the best other
     // shape's fits (for the margin) when the category has shapes.
     type Fits = (Option<Alignment>, Option<(usize, Alignment)>);
-    let mut by_category: BTreeMap<Category, Vec<(Sample, Option<Alignment>, Option<Fits>, Vec<Point3<f32>>)>> = BTreeMap::new();
+    type Entry = (Sample, Option<Alignment>, Option<Fits>, Vec<Point3<f32>>);
+    let mut by_category: BTreeMap<Category, Vec<Entry>> = BTreeMap::new();
     let mut left_out: BTreeMap<Category, usize> = BTreeMap::new();
     for frame in frames {
         let results = refiner.refine_batch(&frame.camera, &frame.detections, &options);
@@ -334,11 +335,17 @@ pub fn fit_alignment(
     if by_category.is_empty() {
         return Err(CalibrateError::NoData);
     }
+    // Each detection with the pose the refiner will return; its cloud moves along.
+    fn finish(category: Category, samples: Vec<Entry>, poses: Vec<PoseEstimate>) -> impl Iterator<Item = Finished> {
+        samples.into_iter().zip(poses).map(move |((s, _, _, cloud), pose)| Finished { category, pose, truth: s.truth, y_symmetric: s.y_symmetric, cloud })
+    }
     let mut out = plain;
     let (mut fits, mut finished) = (Vec::new(), Vec::new());
     for (category, samples) in by_category {
+        // The network's poses, replaced below where the alignment applies.
+        let mut poses: Vec<PoseEstimate> = samples.iter().map(|(s, _, _, _)| s.before).collect();
         if samples.len() < cfg.min_detections {
-            finished.extend(samples.iter().map(|(s, _, _, cloud)| Finished { category, pose: s.before, truth: s.truth, y_symmetric: s.y_symmetric, cloud: cloud.clone() }));
+            finished.extend(finish(category, samples, poses));
             continue;
         }
         let prior: Vec<Sample> = samples.iter().map(|(s, _, _, _)| s.clone()).collect();
@@ -390,20 +397,16 @@ pub fn fit_alignment(
             }
             chosen.centre = share;
             chosen.centre_errors = errors;
-            // The poses the refiner will return: the turn's share and the centre's, as
-            // `GeoRefRefiner` applies them.
-            for ((s, _, _, cloud), fit) in samples.iter().zip(&used) {
-                let pose = fit.map_or(s.before, |a| PoseEstimate {
-                    rotation: applied_rotation(category, &s.before.rotation, &a.rotation, chosen.gain),
-                    translation: s.before.translation + (a.translation - s.before.translation) * share,
-                    size: s.before.size,
-                });
-                finished.push(Finished { category, pose, truth: s.truth, y_symmetric: s.y_symmetric, cloud: cloud.clone() });
+            // The turn's share and the centre's, as `GeoRefRefiner` applies them.
+            for ((pose, (s, _, _, _)), fit) in poses.iter_mut().zip(&samples).zip(&used) {
+                if let Some(a) = fit {
+                    pose.rotation = applied_rotation(category, &s.before.rotation, &a.rotation, chosen.gain);
+                    pose.translation = s.before.translation + (a.translation - s.before.translation) * share;
+                }
             }
-        } else {
-            finished.extend(samples.iter().map(|(s, _, _, cloud)| Finished { category, pose: s.before, truth: s.truth, y_symmetric: s.y_symmetric, cloud: cloud.clone() }));
         }
         fits.push(chosen);
+        finished.extend(finish(category, samples, poses));
     }
     Ok((out, fits, finished))
 }
@@ -778,6 +781,7 @@ mod tests {
         assert_eq!(share, 0.0);
         assert_eq!(errors[1], errors[0]);
     }
+
     #[test]
     fn a_box_too_short_for_its_points_is_grown_and_a_body_of_revolution_is_not_tried() {
         // The true box reaches 3 cm past the estimate's +x face (a lens the network did not
