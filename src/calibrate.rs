@@ -281,10 +281,19 @@ pub fn own_shape(shapes: &[InstanceShape], size: &Vector3<f64>) -> Option<usize>
     shapes.iter().position(|s| s.size_m.iter().zip(size.iter()).all(|(a, b)| (a - b).abs() <= 1e-3 * a))
 }
 
+/// The instance shapes (indices into `shapes`) a detection whose true size is `size` may
+/// be fitted with when the calibration leaves its own instance out: every other one. An
+/// object of a size no instance has is a stretched instance (`georef synth
+/// --size-variants`); its shape in the unit box is its instance's, and the stretch hides
+/// which, so it gets none and the prior fits alone.
+pub fn shapes_without_own(shapes: &[InstanceShape], size: &Vector3<f64>) -> Vec<usize> {
+    own_shape(shapes, size).map_or_else(Vec::new, |own| (0..shapes.len()).filter(|k| *k != own).collect())
+}
+
 /// Fits each category's final alignment ([`crate::refine::align`]) after the refiner's
 /// steps with `gains`. Every detection is refined once without the alignment; then its
 /// cloud is fitted to the category's prior alone and to the best of the prior and the
-/// instance shapes, leaving the detection's own instance out (a fit of the very model
+/// instance shapes, leaving the detection's own instance out ([`shapes_without_own`]; a fit of the very model
 /// the cloud was rendered from says nothing of an instance the shapes do not hold); the
 /// best shape replaces the prior only when its cost is lower by a margin, the one of
 /// [`SHAPE_MARGINS`] whose best share fits best. The shapes are used when, at each
@@ -323,10 +332,10 @@ pub fn fit_alignment(
             let prior = fit(&list[0]);
             let after = PoseEstimate { rotation: prior.map_or(before.rotation, |a| a.rotation), ..before };
             let with_shapes = (list.len() > 1).then(|| {
-                let own = own_shape(priors.shapes(category), &gt.estimate.size).map(|k| k + 1);
-                *left_out.entry(category).or_default() += usize::from(own.is_some());
-                let others = list.iter().enumerate().skip(1).filter(|(k, _)| Some(*k) != own);
-                (prior, best_fit(others.map(|(k, s)| (k, fit(s)))))
+                let instances = priors.shapes(category);
+                *left_out.entry(category).or_default() += usize::from(own_shape(instances, &gt.estimate.size).is_some());
+                let others = shapes_without_own(instances, &gt.estimate.size).into_iter().map(|k| k + 1);
+                (prior, best_fit(others.map(|k| (k, fit(&list[k])))))
             });
             let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
             by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, prior, with_shapes, det.points.clone()));
@@ -710,6 +719,10 @@ mod tests {
         assert_eq!(own_shape(mugs, &(size * 1.01)), None);
         assert_eq!(own_shape(mugs, &Vector3::new(0.1, 0.1, 0.1)), None);
         assert_eq!(own_shape(&[], &size), None);
+        let others = shapes_without_own(mugs, &size);
+        assert_eq!(others.len(), mugs.len() - 1);
+        assert!(!others.contains(&vignesh));
+        assert!(shapes_without_own(mugs, &(size * 1.2)).is_empty(), "a stretched mug could be any of them");
     }
 
     #[test]

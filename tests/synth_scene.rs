@@ -325,6 +325,64 @@ fn lid_variants_make_new_laptops_without_changing_the_category_shares() {
 }
 
 #[test]
+fn a_stretched_instance_is_its_shape_at_another_size_and_a_round_one_stays_round() {
+    let lib = library();
+    let stretch = Vector3::new(1.3, 0.8, 1.1);
+    for m in lib.models() {
+        let s = m.with_scale(stretch).unwrap();
+        let round = !matches!(m.category, Category::Camera | Category::Laptop);
+        let applied = if round { Vector3::new(1.3, 0.8, 1.3) } else { stretch };
+        assert!((s.size - m.size.component_mul(&applied)).norm() < 1e-9, "{}: {:?}", m.name, s.size);
+        // Every point moves with its axis' factor, so the unit-box shape is the instance's.
+        for (a, b) in s.surfels.points.iter().zip(&m.surfels.points) {
+            assert!((a - b.component_mul(&applied.cast())).norm() < 1e-6);
+        }
+        assert_eq!(s.handle, m.handle, "{}: the handle's points stay the handle", m.name);
+        assert_ne!(s.name, m.name);
+        // Its box is still the extent of its points (the ground truth stays tight).
+        for a in 0..3 {
+            let ext = 2.0 * s.surfels.points.iter().map(|p| p[a].abs()).fold(0.0f32, f32::max) as f64;
+            assert!((ext / s.size[a] - 1.0).abs() < 0.02, "{} axis {a}", s.name);
+        }
+    }
+    let m = &lib.models()[0];
+    for bad in [Vector3::new(0.4, 1.0, 1.0), Vector3::new(1.0, 2.5, 1.0), Vector3::new(1.0, 1.0, f64::NAN)] {
+        assert!(m.with_scale(bad).unwrap_err().to_string().contains("instance scale"), "{bad:?}");
+    }
+}
+
+#[test]
+fn size_variants_draw_stretched_instances_without_changing_the_category_shares() {
+    let lib = library();
+    let plain = SceneConfig { split: Split::Train, seed: 9, ..SceneConfig::default() };
+    let scales = vec![[1.25, 1.0, 0.9], [0.8, 1.2, 1.0], [1.1, 0.75, 1.3]];
+    let sized = SceneConfig { instance_scales: scales, ..plain.clone() };
+    let (a, b) = (SceneGenerator::new(lib, plain).unwrap(), SceneGenerator::new(lib, sized).unwrap());
+    assert_eq!(b.models().len(), 4 * a.models().len());
+    let originals: Vec<Vector3<f64>> = a.models().iter().map(|m| m.size).collect();
+    let (mut objects, mut stretched, mut counts) = (0, 0, [[0usize; 6]; 2]);
+    for i in 0..150 {
+        for (g, c) in [&a, &b].into_iter().zip(&mut counts) {
+            for o in g.frame(i).objects {
+                c[o.category.index()] += 1;
+            }
+        }
+        for o in b.frame(i).objects {
+            objects += 1;
+            stretched += usize::from(originals.iter().all(|s| (s - o.gt.size).norm() > 1e-9));
+        }
+    }
+    // Three of four objects drawn are stretched.
+    assert!(stretched * 10 > objects * 6 && stretched * 10 < objects * 9, "{stretched} of {objects}");
+    for c in 0..6 {
+        let (x, y) = (counts[0][c] as f64, counts[1][c] as f64);
+        assert!((x - y).abs() < 0.25 * x.max(y), "category {c}: {x} vs {y} objects");
+    }
+    let bad = SceneConfig { instance_scales: vec![[1.0, 3.0, 1.0]], ..SceneConfig::default() };
+    assert!(matches!(SceneGenerator::new(lib, bad), Err(SceneError::Config(m)) if m.contains("instance scale")));
+}
+
+#[test]
 fn a_size_pull_moves_initial_sizes_towards_the_mean_and_draws_nothing_without_one() {
     let gt = georef::geometry::PoseEstimate {
         rotation: Matrix3::identity(),

@@ -122,6 +122,16 @@ pub struct Args {
     /// instances), as a detector regresses sizes: 0 (default) to 1.
     #[arg(long)]
     size_pull: Option<f64>,
+    /// Also draw each instance stretched: this many stretches per instance, each axis by
+    /// a factor drawn log-uniformly within 1/(1 + spread)..1 + spread (`--size-spread`);
+    /// x and z equally for bottles, bowls, cans and mugs. Calibrating on train instances
+    /// of sizes they do not have shows what the refiner does to an object outside the
+    /// train range, as REAL275's test instances are (docs/training.md, "Session 26").
+    #[arg(long, default_value_t = 0)]
+    size_variants: usize,
+    /// The largest relative stretch of `--size-variants`.
+    #[arg(long, default_value_t = 0.3, requires = "size_variants")]
+    size_spread: f64,
     /// Render camera sequences moving `hand-held` or `robot-arm`-like around static
     /// scenes; `--frames` is then the frames of each sequence.
     #[arg(long)]
@@ -218,9 +228,23 @@ impl Args {
         if let Some(p) = self.size_pull {
             cfg.init.size_pull = p;
         }
+        cfg.instance_scales = instance_scales(self.size_variants, self.size_spread, self.seed)?;
         cfg.validate()?;
         Ok(cfg)
     }
+}
+
+/// `n` per-axis stretches, each factor log-uniform within 1/(1 + spread)..1 + spread,
+/// drawn from `seed` (its own stream, so the scenes of a seed do not change with them).
+fn instance_scales(n: usize, spread: f64, seed: u64) -> anyhow::Result<Vec<[f64; 3]>> {
+    use rand::{Rng, SeedableRng};
+    if !(spread.is_finite() && (0.0..=1.0).contains(&spread)) {
+        bail!("--size-spread {spread} must be within 0..=1");
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(u64::MAX);
+    let reach = (1.0 + spread).ln();
+    Ok((0..n).map(|_| std::array::from_fn(|_| rng.random_range(-reach..=reach).exp())).collect())
 }
 
 /// The bag with the four input topics declared.

@@ -30,6 +30,12 @@ pub const LAPTOP_BASE_THICKNESS: f32 = 0.04;
 /// The largest lid turn [`ObjectModel::with_lid_turned`] accepts (degrees).
 pub const MAX_LID_TURN_DEG: f64 = 40.0;
 
+/// The smallest per-axis factor [`ObjectModel::with_scale`] accepts.
+pub const MIN_INSTANCE_SCALE: f64 = 0.5;
+
+/// The largest per-axis factor [`ObjectModel::with_scale`] accepts.
+pub const MAX_INSTANCE_SCALE: f64 = 2.0;
+
 /// Which instances a scene draws from: the 18 REAL275 train or the 18 test instances.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -236,6 +242,31 @@ impl ObjectModel {
             size,
             surfels: Surfels::from_points(turned.iter().map(|p| p - centre).collect()),
             handle: Vec::new(),
+        })
+    }
+
+    /// This instance stretched by `scale` per object axis: another instance of the
+    /// category, of a size the split's own instances do not have. REAL275's test
+    /// instances lie outside the train instances' size range (a camera with an 18 cm
+    /// lens against train cameras of 4–14 cm; taller cans, shorter and wider bottles), and
+    /// a refiner calibrated only on the train sizes never sees what it does to such an
+    /// object (docs/training.md, "Session 26"). A body of revolution (and a mug's body)
+    /// is stretched equally along x and z, so it stays one: `scale.z` is then ignored.
+    pub fn with_scale(&self, scale: Vector3<f64>) -> Result<ObjectModel, ModelError> {
+        let invalid = |reason: String| ModelError::Invalid { instance: self.name.clone(), reason };
+        if let Some(s) = scale.iter().find(|s| !(s.is_finite() && (MIN_INSTANCE_SCALE..=MAX_INSTANCE_SCALE).contains(*s))) {
+            return Err(invalid(format!("an instance scale of {s} is not within {MIN_INSTANCE_SCALE}..={MAX_INSTANCE_SCALE}")));
+        }
+        let round = matches!(self.category, Category::Bottle | Category::Bowl | Category::Can | Category::Mug);
+        let scale = if round { Vector3::new(scale.x, scale.y, scale.x) } else { scale };
+        let f = scale.cast::<f32>();
+        Ok(ObjectModel {
+            name: format!("{}_x{:.2}y{:.2}z{:.2}", self.name, scale.x, scale.y, scale.z),
+            category: self.category,
+            split: self.split,
+            size: self.size.component_mul(&scale),
+            surfels: Surfels::from_points(self.surfels.points.iter().map(|p| p.component_mul(&f)).collect()),
+            handle: self.handle.clone(),
         })
     }
 

@@ -1,7 +1,7 @@
 //! Scenes: objects resting on a table, seen by a REAL275-like depth camera.
 
 use crate::geometry::{Camera, Category, PoseEstimate};
-use crate::synth::model::{ModelLibrary, ObjectModel, Split, MAX_LID_TURN_DEG};
+use crate::synth::model::{ModelError, ModelLibrary, ObjectModel, Split, MAX_INSTANCE_SCALE, MAX_LID_TURN_DEG, MIN_INSTANCE_SCALE};
 use crate::synth::noise::{check_probability, InitNoise, MaskNoise, SensorNoise};
 use crate::synth::render::{self, split_label, Placed, Plane, Render, Viewport};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
@@ -73,6 +73,11 @@ pub struct SceneConfig {
     /// these), so the categories keep their shares. Empty: the instances as they are.
     #[serde(default)]
     pub laptop_lid_deg: Vec<f64>,
+    /// Per-axis stretches (see [`ObjectModel::with_scale`]) that make more instances of
+    /// every instance, drawn like the lid turns: an object drawn is its instance as it is
+    /// or one of these stretches of it. Empty: the instances' own sizes.
+    #[serde(default)]
+    pub instance_scales: Vec<[f64; 3]>,
 }
 
 impl Default for SceneConfig {
@@ -94,6 +99,7 @@ impl Default for SceneConfig {
             min_points: 50,
             seed: 0,
             laptop_lid_deg: Vec::new(),
+            instance_scales: Vec::new(),
         }
     }
 }
@@ -187,6 +193,12 @@ impl SceneConfig {
         if let Some(d) = self.laptop_lid_deg.iter().find(|d| !(d.is_finite() && d.abs() <= MAX_LID_TURN_DEG)) {
             return bad(format!("laptop lid turn {d}° must be within ±{MAX_LID_TURN_DEG}°"));
         }
+        if self.instance_scales.len() > 16 {
+            return bad(format!("{} instance scales; at most 16", self.instance_scales.len()));
+        }
+        if let Some(f) = self.instance_scales.iter().flatten().find(|f| !(f.is_finite() && (MIN_INSTANCE_SCALE..=MAX_INSTANCE_SCALE).contains(*f))) {
+            return bad(format!("instance scale {f} must be within {MIN_INSTANCE_SCALE}..={MAX_INSTANCE_SCALE}"));
+        }
         if self.max_points == 0 || self.min_points > self.max_points || self.max_points > 1_000_000 {
             return bad(format!(
                 "cloud points {}..={} must satisfy min <= max, 1 <= max <= 1000000",
@@ -269,10 +281,11 @@ impl SceneGenerator {
         let mut instances = Vec::new();
         for m in split {
             let turns = if m.category == Category::Laptop { config.laptop_lid_deg.as_slice() } else { &[] };
-            let variants = turns
-                .iter()
-                .map(|&d| m.with_lid_turned(d).map_err(|e| SceneError::Config(e.to_string())))
-                .collect::<Result<Vec<_>, _>>()?;
+            let config_error = |e: ModelError| SceneError::Config(e.to_string());
+            let mut variants = turns.iter().map(|&d| m.with_lid_turned(d).map_err(config_error)).collect::<Result<Vec<_>, _>>()?;
+            for scale in &config.instance_scales {
+                variants.push(m.with_scale(Vector3::from(*scale)).map_err(config_error)?);
+            }
             let first = models.len();
             models.push(m);
             models.extend(variants);
