@@ -24,11 +24,11 @@ use crate::msgs::georef_msgs::ObjectCloudArray;
 use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::priors::InstanceShape;
-use crate::refine::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, AlignConfig, AlignPrior, Alignment};
+use crate::refine::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, chosen_twist, twist_alternative, AlignConfig, AlignPrior, Alignment};
 use crate::refine::extent::Extent;
 use crate::refine::gains::{Gain, StepGains};
 use crate::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Matrix3, Point3, Vector3};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -263,6 +263,13 @@ pub struct AlignFit {
     pub prior_vs_shapes: (f64, Option<f64>),
     /// Detections whose own instance was among the shapes and was left out of their fit.
     pub left_out: usize,
+    /// For a category the twist search is tried on ([`TWIST_CATEGORIES`]): the mean
+    /// truncated rotation error at the best share with the search at its best margin, and
+    /// that margin ([`TWIST_MARGINS`]), whether or not the search is kept.
+    pub twist_tried: Option<(f64, f64)>,
+    /// Whether the prior's fit searches the turn about the axis
+    /// ([`crate::refine::align::twist_alternative`]).
+    pub twist: bool,
     /// The fitted share of the fitted centre's shift (0: the network's translation is
     /// kept; only an aligned category gets one).
     pub centre: f64,
@@ -270,6 +277,15 @@ pub struct AlignFit {
     /// fitted centre share, and with the whole shift (all 0 for a category not aligned).
     pub centre_errors: [f64; 3],
 }
+
+/// The categories whose prior fit [`fit_alignment`] also tries with the twist search: a
+/// mug is round but for its handle, so its fit cannot find a wrong turn about its axis
+/// out ([`crate::refine::align::twist_alternative`]).
+pub const TWIST_CATEGORIES: [Category; 1] = [Category::Mug];
+
+/// The margins by which the twist search's cost must undercut the plain fit's, tried by
+/// [`fit_alignment`].
+pub const TWIST_MARGINS: [f64; 7] = [0.0, 0.0025, 0.005, 0.01, 0.015, 0.02, 0.03];
 
 /// The margins [`fit_alignment`] tries: a shape's cost (a mean robust residual, 0–1) must
 /// undercut the prior's by this much to replace it.
@@ -309,7 +325,14 @@ pub fn fit_alignment(
     cfg: &FitConfig,
 ) -> Result<(StepGains, Vec<AlignFit>, Vec<Finished>), CalibrateError> {
     let options = RefineOptions { iterations: cfg.steps, seed: 0, first_step: 1 };
-    let plain = StepGains { align: BTreeMap::new(), align_shapes: BTreeMap::new(), align_centre: BTreeMap::new(), extent: BTreeMap::new(), ..gains.clone() };
+    let plain = StepGains {
+        align: BTreeMap::new(),
+        align_shapes: BTreeMap::new(),
+        align_centre: BTreeMap::new(),
+        align_twist: BTreeMap::new(),
+        extent: BTreeMap::new(),
+        ..gains.clone()
+    };
     let refiner = refiner.with_step_gains(plain.clone());
     let priors = refiner.priors();
     // Per category: the prior, then each instance shape.
@@ -318,7 +341,7 @@ pub fn fit_alignment(
     // Each detection's sample with the prior's fit, and the prior's and the best other
     // shape's fits (for the margin) when the category has shapes.
     type Fits = (Option<Alignment>, Option<(usize, Alignment)>);
-    type Entry = (Sample, Option<Alignment>, Option<Fits>, Vec<Point3<f32>>);
+    type Entry = (Sample, Option<Alignment>, Option<Fits>, Vec<Point3<f32>>, Option<(Matrix3<f64>, Alignment)>);
     let mut by_category: BTreeMap<Category, Vec<Entry>> = BTreeMap::new();
     let mut left_out: BTreeMap<Category, usize> = BTreeMap::new();
     for frame in frames {
@@ -337,8 +360,12 @@ pub fn fit_alignment(
                 let others = shapes_without_own(instances, &gt.estimate.size).into_iter().map(|k| k + 1);
                 (prior, best_fit(others.map(|k| (k, fit(&list[k])))))
             });
+            let twist = TWIST_CATEGORIES
+                .contains(&category)
+                .then(|| twist_alternative(&align_cfg, &list[0], &det.points, &before.rotation, &before.translation, &before.size))
+                .flatten();
             let y_symmetric = category.is_y_symmetric() || (category == Category::Mug && gt.handle_visible == Some(false));
-            by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, prior, with_shapes, det.points.clone()));
+            by_category.entry(category).or_default().push((Sample { before, after, truth: gt.estimate, y_symmetric }, prior, with_shapes, det.points.clone(), twist));
         }
     }
     if by_category.is_empty() {
@@ -346,25 +373,25 @@ pub fn fit_alignment(
     }
     // Each detection with the pose the refiner will return; its cloud moves along.
     fn finish(category: Category, samples: Vec<Entry>, poses: Vec<PoseEstimate>) -> impl Iterator<Item = Finished> {
-        samples.into_iter().zip(poses).map(move |((s, _, _, cloud), pose)| Finished { category, pose, truth: s.truth, y_symmetric: s.y_symmetric, cloud })
+        samples.into_iter().zip(poses).map(move |((s, _, _, cloud, _), pose)| Finished { category, pose, truth: s.truth, y_symmetric: s.y_symmetric, cloud })
     }
     let mut out = plain;
     let (mut fits, mut finished) = (Vec::new(), Vec::new());
     for (category, samples) in by_category {
         // The network's poses, replaced below where the alignment applies.
-        let mut poses: Vec<PoseEstimate> = samples.iter().map(|(s, _, _, _)| s.before).collect();
+        let mut poses: Vec<PoseEstimate> = samples.iter().map(|(s, _, _, _, _)| s.before).collect();
         if samples.len() < cfg.min_detections {
             finished.extend(finish(category, samples, poses));
             continue;
         }
-        let prior: Vec<Sample> = samples.iter().map(|(s, _, _, _)| s.clone()).collect();
+        let prior: Vec<Sample> = samples.iter().map(|(s, _, _, _, _)| s.clone()).collect();
         let ShareFit { fit: mut chosen, errors: prior_errors } = fit_share(category, &prior, cfg);
         // With the shapes: at each margin of the grid the detections' rotations, and the
         // margin whose best share fits best (ties to the smaller margin).
         let with_margin = |margin: f64| -> Option<Vec<Sample>> {
             samples
                 .iter()
-                .map(|(s, _, w, _)| {
+                .map(|(s, _, w, _, _)| {
                     let (prior, shape) = (*w)?;
                     let rotation = chosen_fit(prior, shape, margin).map_or(s.before.rotation, |(_, a)| a.rotation);
                     Some(Sample { after: PoseEstimate { rotation, ..s.before }, ..s.clone() })
@@ -385,21 +412,66 @@ pub fn fit_alignment(
                 chosen = AlignFit { shapes: true, margin, prior_vs_shapes: chosen.prior_vs_shapes, left_out: chosen.left_out, ..with.fit };
             }
         }
+        // The twist search, for a category fitted to its prior: the fit each margin keeps
+        // (applied from the start it came from), the margin whose best share fits best,
+        // kept when it beats the plain fit by more than twice the standard error.
+        let twisted = |margin: f64| -> Vec<(Matrix3<f64>, Option<Alignment>)> {
+            samples
+                .iter()
+                .map(|(s, prior, _, _, alt)| chosen_twist(&s.before.rotation, *prior, *alt, margin).map_or((s.before.rotation, None), |(f, a)| (f, Some(a))))
+                .collect()
+        };
+        let as_samples = |fits: &[(Matrix3<f64>, Option<Alignment>)]| -> Vec<Sample> {
+            samples
+                .iter()
+                .zip(fits)
+                .map(|((s, _, _, _, _), (from, a))| Sample {
+                    before: PoseEstimate { rotation: *from, ..s.before },
+                    after: PoseEstimate { rotation: a.map_or(*from, |a| a.rotation), ..s.before },
+                    ..s.clone()
+                })
+                .collect()
+        };
+        let mut twist_margin = None;
+        if !chosen.shapes && samples.iter().any(|e| e.4.is_some()) {
+            let best = TWIST_MARGINS
+                .iter()
+                .map(|m| (*m, fit_share(category, &as_samples(&twisted(*m)), cfg)))
+                .min_by(|a, b| a.1.fit.prior_vs_shapes.0.total_cmp(&b.1.fit.prior_vs_shapes.0).then(a.0.total_cmp(&b.0)));
+            if let Some((margin, with)) = best {
+                chosen.twist_tried = Some((with.fit.prior_vs_shapes.0, margin));
+                let d: Vec<f64> = prior_errors.iter().zip(&with.errors).map(|(p, w)| p - w).collect();
+                if significant(&d) && with.fit.gain > 0.0 {
+                    chosen = AlignFit { twist: true, unchanged: chosen.unchanged, prior_vs_shapes: chosen.prior_vs_shapes, twist_tried: chosen.twist_tried, left_out: chosen.left_out, ..with.fit };
+                    twist_margin = Some(margin);
+                }
+            }
+        }
         if chosen.gain > 0.0 {
             out.align.insert(category, chosen.gain);
             if chosen.shapes {
                 out.align_shapes.insert(category, chosen.margin);
             }
-            // The centre of the fit the refiner will use: the shapes' at the margin, or the prior's.
-            let used: Vec<Option<Alignment>> = samples
-                .iter()
-                .map(|(_, prior, w, _)| match (chosen.shapes, w) {
-                    (true, Some((p, shape))) => chosen_fit(*p, *shape, chosen.margin).map(|(_, a)| a),
-                    _ => *prior,
-                })
-                .collect();
+            if let Some(m) = twist_margin {
+                out.align_twist.insert(category, m);
+            }
+            // The fit the refiner will use, with the rotation its share is applied from:
+            // the shapes' at the margin, the twist search's, or the prior's.
+            let used: Vec<(Matrix3<f64>, Option<Alignment>)> = match twist_margin {
+                Some(m) => twisted(m),
+                None => samples
+                    .iter()
+                    .map(|(s, prior, w, _, _)| {
+                        let fit = match (chosen.shapes, w) {
+                            (true, Some((p, shape))) => chosen_fit(*p, *shape, chosen.margin).map(|(_, a)| a),
+                            _ => *prior,
+                        };
+                        (s.before.rotation, fit)
+                    })
+                    .collect(),
+            };
             let centres: Vec<(Sample, Option<Vector3<f64>>)> =
-                samples.iter().zip(&used).map(|((s, _, _, _), fit)| (s.clone(), fit.map(|a| a.translation))).collect();
+                samples.iter().zip(&used).map(|((s, _, _, _, _), (_, fit))| (s.clone(), fit.map(|a| a.translation))).collect();
             let (share, errors) = fit_centre_share(&centres, cfg);
             if share > 0.0 {
                 out.align_centre.insert(category, share);
@@ -407,9 +479,9 @@ pub fn fit_alignment(
             chosen.centre = share;
             chosen.centre_errors = errors;
             // The turn's share and the centre's, as `GeoRefRefiner` applies them.
-            for ((pose, (s, _, _, _)), fit) in poses.iter_mut().zip(&samples).zip(&used) {
+            for ((pose, (s, _, _, _, _)), (from, fit)) in poses.iter_mut().zip(&samples).zip(&used) {
                 if let Some(a) = fit {
-                    pose.rotation = applied_rotation(category, &s.before.rotation, &a.rotation, chosen.gain);
+                    pose.rotation = applied_rotation(category, from, &a.rotation, chosen.gain);
                     pose.translation = s.before.translation + (a.translation - s.before.translation) * share;
                 }
             }
@@ -587,6 +659,8 @@ fn fit_share(category: Category, samples: &[Sample], cfg: &FitConfig) -> ShareFi
             margin: 0.0,
             prior_vs_shapes: (best.0, None),
             left_out: 0,
+            twist_tried: None,
+            twist: false,
             centre: 0.0,
             centre_errors: [0.0; 3],
         },

@@ -78,18 +78,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     println!(
         "(fit: the prior alone, or the best of the prior and the instance shapes, each detection's own instance left out, \
-         a shape used when its cost undercuts the prior's by the margin; best share's error: prior / with shapes)"
+         a shape used when its cost undercuts the prior's by the margin; best share's error: prior / with shapes; \
+         twist: for mugs, the prior's fit also started at 7 more turns about the axis, the best share's error with that search at its best margin, \
+         and the margin when it is used)"
     );
     println!(
-        "{:<7} {:>4}  {:>5}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}  {:>6}  {:>20}",
-        "class", "n", "share", "fit", "margin", "rotation °", "prior/shapes", "left out", "centre", "translation cm"
+        "{:<7} {:>4}  {:>5}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}  {:>12}  {:>6}  {:>20}",
+        "class", "n", "share", "fit", "margin", "rotation °", "prior/shapes", "left out", "twist", "centre", "translation cm"
     );
     let margin = |a: &georef::calibrate::AlignFit| if a.shapes { format!("{:.3}", a.margin) } else { "-".into() };
     for a in &aligns {
         let shapes = a.prior_vs_shapes.1.map_or_else(|| "-".into(), |w| format!("{w:.2}"));
+        let twist = match a.twist_tried {
+            Some((e, m)) if a.twist => format!("{e:.2} @{m:.4}"),
+            Some((e, _)) => format!("{e:.2} no"),
+            None => "-".into(),
+        };
         let centre = if a.gain > 0.0 { format!("{:.3}→{:.3}→{:.3}", a.centre_errors[0], a.centre_errors[1], a.centre_errors[2]) } else { "-".into() };
         println!(
-            "{:<7} {:>4}  {:>5.2}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}  {:>6.2}  {:>20}",
+            "{:<7} {:>4}  {:>5.2}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}  {:>12}  {:>6.2}  {:>20}",
             a.category.name(),
             a.n,
             a.gain,
@@ -98,6 +105,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             format!("{:.2}→{:.2}→{:.2}", a.unchanged, a.fitted, a.full),
             format!("{:.2}/{shapes}", a.prior_vs_shapes.0),
             a.left_out,
+            twist,
             a.centre,
             centre
         );

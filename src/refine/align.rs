@@ -186,6 +186,65 @@ pub fn chosen_fit(prior: Option<Alignment>, shape: Option<(usize, Alignment)>, m
     }
 }
 
+/// Starts of the twist search ([`twist_alternative`]): the network's rotation and this
+/// many turns about the object's y axis in all, evenly spaced (45° apart: within the
+/// fit's [`AlignConfig::max_turn_deg`] of every twist).
+pub const TWIST_STARTS: usize = 8;
+
+/// Observed points and iterations of a twist start's screening fit: a tenth of a mug's
+/// full fit, enough to rank the starts (docs/training.md, "Session 26").
+pub const TWIST_SCREEN: (usize, usize) = (256, 15);
+
+/// The screening fit's settings for a category's full fit `cfg`.
+pub fn twist_screen(cfg: &AlignConfig) -> AlignConfig {
+    AlignConfig { points: TWIST_SCREEN.0, iterations: TWIST_SCREEN.1, ..*cfg }
+}
+
+/// `rotation` turned about its own y axis by the `k`-th of the [`TWIST_STARTS`] turns.
+pub fn twist_start(rotation: &Matrix3<f64>, k: usize) -> Matrix3<f64> {
+    let angle = k as f64 * std::f64::consts::TAU / TWIST_STARTS as f64;
+    rotation * Rotation3::from_axis_angle(&Vector3::y_axis(), angle).matrix()
+}
+
+/// The twist search's alternative to the fit from the network's rotation: a mug is a body
+/// of revolution but for its handle, so a fit started at a wrong turn about its axis
+/// finds no slope towards the handle across the body and stays there. Each of the other
+/// [`TWIST_STARTS`] − 1 turns of `rotation` about the object's y axis gets a screening
+/// fit ([`twist_screen`]); the one with the lowest cost is fitted in full. Returns that
+/// start's rotation (the turn's share is applied from it) and its full fit; `None` when
+/// no start fits.
+pub fn twist_alternative(
+    cfg: &AlignConfig,
+    prior: &AlignPrior,
+    cloud: &[Point3<f32>],
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+    size: &Vector3<f64>,
+) -> Option<(Matrix3<f64>, Alignment)> {
+    let screen = twist_screen(cfg);
+    let best = (1..TWIST_STARTS)
+        .filter_map(|k| Some((k, aligned_rotation(&screen, prior, cloud, &twist_start(rotation, k), translation, size)?)))
+        .min_by(|a, b| a.1.cost.total_cmp(&b.1.cost).then(a.0.cmp(&b.0)))?;
+    let start = twist_start(rotation, best.0);
+    Some((start, aligned_rotation(cfg, prior, cloud, &start, translation, size)?))
+}
+
+/// The fit the twist search keeps, with the rotation its share is applied from: the
+/// alternative (`alternative`, [`twist_alternative`]) when its cost is lower than the
+/// plain fit's by more than `margin`, else the plain fit from `rotation`.
+pub fn chosen_twist(
+    rotation: &Matrix3<f64>,
+    plain: Option<Alignment>,
+    alternative: Option<(Matrix3<f64>, Alignment)>,
+    margin: f64,
+) -> Option<(Matrix3<f64>, Alignment)> {
+    match (plain, alternative) {
+        (Some(p), Some((start, a))) => Some(if a.cost < p.cost - margin { (start, a) } else { (*rotation, p) }),
+        (Some(p), None) => Some((*rotation, p)),
+        (None, alternative) => alternative,
+    }
+}
+
 /// Of the fits of a category's shapes, each with its index (0: the prior), the one the
 /// alignment uses ([`chosen_fit`] of the prior's and the others' [`best_fit`]).
 pub fn chosen_among(fits: &[(usize, Option<Alignment>)], margin: f64) -> Option<(usize, Alignment)> {
@@ -843,6 +902,34 @@ mod tests {
         assert!(err < 1.5, "{err}° from the truth (started 9° off)");
         let off = (fit.translation - t).norm();
         assert!(off < 2e-3, "the fitted centre is {off} m from the truth (started 5 mm off)");
+    }
+
+    #[test]
+    fn a_mug_turned_far_about_its_axis_is_found_by_the_twist_search_and_a_right_one_is_kept() {
+        let unit = shape();
+        let prior = AlignPrior::new(&unit);
+        let cfg = AlignConfig::of_category(Category::Mug);
+        let size = Vector3::new(0.12, 0.1, 0.12);
+        let truth = turn(Vector3::new(0.1, 1.0, 0.2), 20.0);
+        let t = Vector3::new(0.03, 0.02, 0.75);
+        let observed = seen(&unit, &truth, &size, &t);
+        let err = |r: &Matrix3<f64>| Rotation3::from_matrix_unchecked(r.transpose() * truth).angle().to_degrees();
+        // 130° off about the axis: the plain fit stays on the body's plateau.
+        let wrong = truth * turn(Vector3::y(), 130.0);
+        let plain = aligned_rotation(&cfg, &prior, &observed, &wrong, &t, &size);
+        let (from, alt) = twist_alternative(&cfg, &prior, &observed, &wrong, &t, &size).expect("a start fits");
+        assert!(err(&alt.rotation) < 5.0, "the search ends {}° off", err(&alt.rotation));
+        let (kept_from, kept) = chosen_twist(&wrong, plain, Some((from, alt)), 0.015).expect("a fit");
+        assert!(err(&kept.rotation) < 5.0 && kept_from == from, "the search's fit wins: {}° off", err(&kept.rotation));
+        assert!(plain.is_none_or(|p| err(&p.rotation) > 20.0 && p.cost > alt.cost + 0.015), "the plain fit found the handle itself");
+        // 6° off: the plain fit is right, and no other start undercuts it by the margin.
+        let near = truth * turn(Vector3::y(), 6.0);
+        let plain = aligned_rotation(&cfg, &prior, &observed, &near, &t, &size).expect("a fit");
+        let alternative = twist_alternative(&cfg, &prior, &observed, &near, &t, &size);
+        let (kept_from, kept) = chosen_twist(&near, Some(plain), alternative, 0.015).expect("a fit");
+        assert_eq!(kept_from, near);
+        assert!(err(&kept.rotation) < 2.0, "{}°", err(&kept.rotation));
+        assert!(chosen_twist(&near, None, None, 0.0).is_none());
     }
 
     #[test]

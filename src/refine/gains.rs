@@ -107,6 +107,12 @@ pub struct StepGains {
     /// network's translation is kept.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub align_centre: BTreeMap<Category, f64>,
+    /// The aligned categories whose prior fit also searches the object's turn about its y
+    /// axis ([`super::align::twist_alternative`]), each with the margin by which the
+    /// search's cost must undercut the plain fit's to be used
+    /// ([`super::align::chosen_twist`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub align_twist: BTreeMap<Category, f64>,
     /// The categories whose box is grown after the last step to hold the observed points
     /// ([`super::extent`]), with the settings; the others keep the box they have.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
@@ -219,6 +225,14 @@ impl StepGains {
                 return Err(format!("{category}: alignment centre share {a} without an alignment share (\"align\")"));
             }
         }
+        for (category, m) in &self.align_twist {
+            if !(m.is_finite() && (0.0..=1.0).contains(m)) {
+                return Err(format!("{category}: twist margin {m} is not within 0..=1"));
+            }
+            if self.align(*category) == 0.0 {
+                return Err(format!("{category}: twist margin {m} without an alignment share (\"align\")"));
+            }
+        }
         for (category, e) in &self.extent {
             e.check().map_err(|reason| format!("{category}: {reason}"))?;
         }
@@ -280,6 +294,7 @@ mod tests {
         gains.gains.insert(Category::Camera, vec![Gain { translation: 0.5, rotation: 0.0, size: 1.0 }]);
         gains.align.insert(Category::Mug, 0.75);
         gains.align_centre.insert(Category::Mug, 0.5);
+        gains.align_twist.insert(Category::Mug, 0.005);
         gains.extent.insert(Category::Camera, Extent { quantile: 0.02, gate: 1.3 });
         assert!(!gains.is_paper());
         gains.save(&StepGains::path_beside(&weights)).unwrap();
@@ -294,6 +309,8 @@ mod tests {
             (r#"{"gains": {}, "align": {"mug": 1.5}}"#, "alignment gain 1.5"),
             (r#"{"gains": {}, "align_centre": {"laptop": -0.2}}"#, "centre share -0.2"),
             (r#"{"gains": {}, "align_centre": {"laptop": 0.5}}"#, "without an alignment share"),
+            (r#"{"gains": {}, "align": {"mug": 0.9}, "align_twist": {"mug": -0.01}}"#, "twist margin -0.01"),
+            (r#"{"gains": {}, "align_twist": {"mug": 0.01}}"#, "twist margin 0.01 without an alignment share"),
             (r#"{"gains": {}, "extent": {"camera": {"quantile": 0.5, "gate": 1.3}}}"#, "camera: extent quantile 0.5"),
             (r#"{"gains": {}, "extent": {"camera": {"quantile": 0.02}}}"#, "parsing"),
         ] {

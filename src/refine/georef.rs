@@ -1,6 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
-use super::align::{aligned_rotation, applied_rotation, chosen_among, AlignConfig, AlignPrior, Alignment};
+use super::align::{self, aligned_rotation, applied_rotation, chosen_among, AlignConfig, AlignPrior, Alignment};
 use super::fit::fit;
 use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
@@ -145,7 +145,9 @@ impl GeoRefRefiner {
     /// alignment's turn ([`super::align`]), fitted to the category's prior and, where the
     /// gains say so, to each of its instance shapes, keeping the best fit, and moves its
     /// translation by the category's share of the fitted centre's shift; detections of
-    /// other categories, or whose points give no fit, keep the network's pose.
+    /// other categories, or whose points give no fit, keep the network's pose. Where the
+    /// gains name a twist margin, the prior's fit also searches the turn about the
+    /// object's axis ([`super::align::twist_alternative`]).
     fn align_last(&self, trajectories: &mut [Result<SampledTrajectory, RefineError>], clouds: &[&[Point3<f32>]], categories: &[Option<Category>]) {
         let jobs: Vec<(usize, Category, f64, Arc<Vec<AlignPrior>>)> = categories
             .iter()
@@ -157,34 +159,85 @@ impl GeoRefRefiner {
                 Some((i, c, share, self.align_shapes(c)?))
             })
             .collect();
-        // One task per (detection, shape): a frame's few detections would leave a worker
-        // idle. The longest first, each its own task: a mug's fit is three times any
-        // other's, and split in halves by index the tasks left one worker waiting for it.
-        let mut tasks: Vec<(usize, usize)> =
-            jobs.iter().enumerate().flat_map(|(j, (_, _, _, shapes))| (0..shapes.len()).map(move |k| (j, k))).collect();
-        tasks.sort_by_key(|&(j, _)| std::cmp::Reverse(AlignConfig::of_category(jobs[j].1).work()));
-        let fits: Vec<(usize, usize, Option<Alignment>)> = tasks
-            .into_par_iter()
-            .with_max_len(1)
-            .map(|(j, k)| {
-                let (i, category, _, shapes) = &jobs[j];
-                let fit = match &trajectories[*i] {
-                    Ok(traj) => {
-                        let last = traj.poses.last().expect("a trajectory starts with its initial pose");
-                        aligned_rotation(&AlignConfig::of_category(*category), &shapes[k], clouds[*i], &last.rotation, &last.translation, &last.size)
-                    }
-                    Err(_) => None,
-                };
-                (j, k, fit)
+        // Each job's pose after the last step, which every fit starts from.
+        let lasts: Vec<Option<PoseEstimate>> =
+            jobs.iter().map(|(i, _, _, _)| trajectories[*i].as_ref().ok().and_then(|t| t.poses.last().copied())).collect();
+        let twisted = |j: usize| self.gains.align_twist.contains_key(&jobs[j].1);
+        // One task per fit: a frame's few detections would leave a worker idle. The
+        // longest first, each its own task: a mug's fit is three times any other's, and
+        // split in halves by index the tasks left one worker waiting for it. A twist
+        // search's screening fits (`Fit::Screen`) are tasks beside them; the start they
+        // pick is fitted in full afterwards.
+        #[derive(Clone, Copy)]
+        enum Fit {
+            Shape(usize),
+            Screen(usize),
+            Twist(usize),
+        }
+        let cfg_of = |j: usize, fit: Fit| {
+            let full = AlignConfig::of_category(jobs[j].1);
+            if matches!(fit, Fit::Screen(_)) { align::twist_screen(&full) } else { full }
+        };
+        let run = |tasks: Vec<(usize, Fit)>| -> Vec<(usize, Fit, Option<Alignment>)> {
+            let mut tasks = tasks;
+            tasks.sort_by_key(|&(j, fit)| std::cmp::Reverse(cfg_of(j, fit).work()));
+            tasks
+                .into_par_iter()
+                .with_max_len(1)
+                .map(|(j, fit)| {
+                    let (i, _, _, shapes) = &jobs[j];
+                    let a = lasts[j].and_then(|last| {
+                        let (k, rotation) = match fit {
+                            Fit::Shape(k) => (k, last.rotation),
+                            Fit::Screen(t) | Fit::Twist(t) => (0, align::twist_start(&last.rotation, t)),
+                        };
+                        aligned_rotation(&cfg_of(j, fit), &shapes[k], clouds[*i], &rotation, &last.translation, &last.size)
+                    });
+                    (j, fit, a)
+                })
+                .collect()
+        };
+        let first: Vec<(usize, Fit)> = jobs
+            .iter()
+            .enumerate()
+            .flat_map(|(j, (_, _, _, shapes))| {
+                let screens = if twisted(j) { 1..align::TWIST_STARTS } else { 0..0 };
+                (0..shapes.len()).map(move |k| (j, Fit::Shape(k))).chain(screens.map(move |t| (j, Fit::Screen(t))))
             })
             .collect();
+        let fits = run(first);
+        // Each search's cheapest screened start, fitted in full.
+        let picks: Vec<(usize, Fit)> = (0..jobs.len())
+            .filter_map(|j| {
+                let screened = fits.iter().filter_map(|(jj, fit, a)| match (fit, a) {
+                    (Fit::Screen(t), Some(a)) if *jj == j => Some((*t, a.cost)),
+                    _ => None,
+                });
+                screened.min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))).map(|(t, _)| (j, Fit::Twist(t)))
+            })
+            .collect();
+        let twists = run(picks);
         for (j, (i, category, share, _)) in jobs.iter().enumerate() {
-            let mine: Vec<(usize, Option<Alignment>)> = fits.iter().filter(|f| f.0 == j).map(|f| (f.1, f.2)).collect();
+            let Some(last) = lasts[j] else { continue };
+            let mine: Vec<(usize, Option<Alignment>)> =
+                fits.iter().filter_map(|(jj, fit, a)| match fit { Fit::Shape(k) if *jj == j => Some((*k, *a)), _ => None }).collect();
             let margin = self.gains.align_shapes.get(category).copied().unwrap_or(0.0);
-            let Some((_, a)) = chosen_among(&mine, margin) else { continue };
+            let Some((k, a)) = chosen_among(&mine, margin) else { continue };
+            // The twist search competes with the prior's fit only: a shape that won had
+            // already explained the points better than the prior.
+            let (from, a) = match (k, self.gains.align_twist.get(category)) {
+                (0, Some(twist_margin)) => {
+                    let alternative = twists.iter().find_map(|(jj, fit, a)| match (fit, a) {
+                        (Fit::Twist(t), Some(a)) if *jj == j => Some((align::twist_start(&last.rotation, *t), *a)),
+                        _ => None,
+                    });
+                    align::chosen_twist(&last.rotation, Some(a), alternative, *twist_margin).unwrap_or((last.rotation, a))
+                }
+                _ => (last.rotation, a),
+            };
             if let Ok(traj) = &mut trajectories[*i] {
                 if let Some(last) = traj.poses.last_mut() {
-                    last.rotation = applied_rotation(*category, &last.rotation, &a.rotation, *share);
+                    last.rotation = applied_rotation(*category, &from, &a.rotation, *share);
                     last.translation += (a.translation - last.translation) * self.gains.align_centre(*category);
                 }
             }
