@@ -97,13 +97,27 @@ fn gains_are_fitted_written_beside_the_weights_and_used_by_replay_unless_paper_s
     let align_rows: Vec<Vec<&str>> = table
         .lines()
         .map(|l| l.split_whitespace().collect::<Vec<_>>())
-        .filter(|w| w.len() == 10 && categories.contains(&w[0]) && ["prior", "shapes"].contains(&w[3]))
+        .filter(|w| w.len() == 11 && categories.contains(&w[0]) && ["prior", "shapes"].contains(&w[3]))
         .collect();
     assert!(align_rows.len() >= 4, "{table}");
     for w in &align_rows {
         assert_eq!(w[7], w[1], "left out = detections: {w:?}");
+        // Only a mug fitted to its prior tries the twist search; where it is used, it
+        // beat the plain fit and its margin is written as printed.
+        let written = gains.get("align_twist").and_then(|t| t.get(w[0])).and_then(Value::as_f64);
+        match w[8].split_once('@') {
+            Some((error, margin)) => {
+                let prior: f64 = w[6].split('/').next().unwrap().parse().unwrap();
+                assert!(error.parse::<f64>().unwrap() < prior, "{w:?}");
+                assert!((written.unwrap() - margin.parse::<f64>().unwrap()).abs() < 1e-9, "{w:?} against {gains}");
+            }
+            None => {
+                assert!(written.is_none(), "{w:?} against {gains}");
+                assert_eq!(w[8] != "-", w[0] == "mug" && w[3] == "prior", "{w:?}");
+            }
+        }
         // A centre share only where the turn is applied, and written as printed.
-        let (share, centre): (f64, f64) = (w[2].parse().unwrap(), w[8].parse().unwrap());
+        let (share, centre): (f64, f64) = (w[2].parse().unwrap(), w[9].parse().unwrap());
         assert!((0.0..=1.0).contains(&centre) && (share > 0.0 || centre == 0.0), "{w:?}");
         let written = gains["align_centre"].get(w[0]).and_then(Value::as_f64).unwrap_or(0.0);
         assert!((written - centre).abs() < 0.005, "{w:?} against {gains}");

@@ -80,7 +80,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "(fit: the prior alone, or the best of the prior and the instance shapes, each detection's own instance left out, \
          a shape used when its cost undercuts the prior's by the margin; best share's error: prior / with shapes; \
          twist: for mugs, the prior's fit also started at 7 more turns about the axis, the best share's error with that search at its best margin, \
-         and the margin when it is used)"
+         @ the margin when it is used)"
     );
     println!(
         "{:<7} {:>4}  {:>5}  {:<6}  {:>6}  {:>20}  {:>13}  {:>8}  {:>12}  {:>6}  {:>20}",
@@ -90,8 +90,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for a in &aligns {
         let shapes = a.prior_vs_shapes.1.map_or_else(|| "-".into(), |w| format!("{w:.2}"));
         let twist = match a.twist_tried {
-            Some((e, m)) if a.twist => format!("{e:.2} @{m:.4}"),
-            Some((e, _)) => format!("{e:.2} no"),
+            Some((e, m)) if a.twist => format!("{e:.2}@{m}"),
+            Some((e, _)) => format!("{e:.2}(unused)"),
             None => "-".into(),
         };
         let centre = if a.gain > 0.0 { format!("{:.3}→{:.3}→{:.3}", a.centre_errors[0], a.centre_errors[1], a.centre_errors[2]) } else { "-".into() };
