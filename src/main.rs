@@ -40,7 +40,7 @@ enum Command {
     ConvertReal275(cli::convert_real275::Args),
     /// Draw the metrics-over-iterations plot and before/after pictures.
     Plot(cli::plot::Args),
-    /// Fit the refiner's step gains, alignment shares and box growth on bags with ground truth.
+    /// Fit the refiner's step gains, alignment shares, the mug's twist margin and box growth on bags with ground truth.
     Calibrate(cli::calibrate::Args),
 }
 

@@ -1,5 +1,5 @@
 //! `georef calibrate --bag VAL.mcap --model M.safetensors`: fit the refiner's step gains,
-//! final-alignment shares and box growth (`refine::gains`) on bags with ground truth and
+//! final-alignment shares, twist margins and box growth (`refine::gains`) on bags with ground truth and
 //! write them beside the weights.
 
 use anyhow::{ensure, Context};
