@@ -166,8 +166,8 @@ impl GeoRefRefiner {
         // One task per fit: a frame's few detections would leave a worker idle. The
         // longest first, each its own task: a mug's fit is three times any other's, and
         // split in halves by index the tasks left one worker waiting for it. A twist
-        // search's screening fits (`Fit::Screen`) are tasks beside them; the start they
-        // pick is fitted in full afterwards.
+        // search's short screening fits (`Fit::Screen`) run first, so that the full fit of
+        // the start they pick shares the workers with every other full fit.
         #[derive(Clone, Copy)]
         enum Fit {
             Shape(usize),
@@ -197,26 +197,20 @@ impl GeoRefRefiner {
                 })
                 .collect()
         };
-        let first: Vec<(usize, Fit)> = jobs
-            .iter()
-            .enumerate()
-            .flat_map(|(j, (_, _, _, shapes))| {
-                let screens = if twisted(j) { 1..align::TWIST_STARTS } else { 0..0 };
-                (0..shapes.len()).map(move |k| (j, Fit::Shape(k))).chain(screens.map(move |t| (j, Fit::Screen(t))))
-            })
-            .collect();
-        let fits = run(first);
-        // Each search's cheapest screened start, fitted in full.
-        let picks: Vec<(usize, Fit)> = (0..jobs.len())
-            .filter_map(|j| {
-                let screened = fits.iter().filter_map(|(jj, fit, a)| match (fit, a) {
-                    (Fit::Screen(t), Some(a)) if *jj == j => Some((*t, a.cost)),
-                    _ => None,
-                });
-                screened.min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))).map(|(t, _)| (j, Fit::Twist(t)))
-            })
-            .collect();
-        let twists = run(picks);
+        let screens = run(
+            (0..jobs.len()).filter(|&j| twisted(j)).flat_map(|j| (1..align::TWIST_STARTS).map(move |t| (j, Fit::Screen(t)))).collect(),
+        );
+        // Each search's cheapest screened start, fitted in full beside the shapes' fits.
+        let picks = (0..jobs.len()).filter_map(|j| {
+            let screened = screens.iter().filter_map(|(jj, fit, a)| match (fit, a) {
+                (Fit::Screen(t), Some(a)) if *jj == j => Some((*t, a.cost)),
+                _ => None,
+            });
+            screened.min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))).map(|(t, _)| (j, Fit::Twist(t)))
+        });
+        let fits = run(
+            jobs.iter().enumerate().flat_map(|(j, (_, _, _, shapes))| (0..shapes.len()).map(move |k| (j, Fit::Shape(k)))).chain(picks).collect(),
+        );
         for (j, (i, category, share, _)) in jobs.iter().enumerate() {
             let Some(last) = lasts[j] else { continue };
             let mine: Vec<(usize, Option<Alignment>)> =
@@ -227,7 +221,7 @@ impl GeoRefRefiner {
             // already explained the points better than the prior.
             let (from, a) = match (k, self.gains.align_twist.get(category)) {
                 (0, Some(twist_margin)) => {
-                    let alternative = twists.iter().find_map(|(jj, fit, a)| match (fit, a) {
+                    let alternative = fits.iter().find_map(|(jj, fit, a)| match (fit, a) {
                         (Fit::Twist(t), Some(a)) if *jj == j => Some((align::twist_start(&last.rotation, *t), *a)),
                         _ => None,
                     });
