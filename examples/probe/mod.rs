@@ -11,13 +11,14 @@ use georef::refine::{load_network, GeoRefRefiner};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// The shipped model with its step gains, no final alignment and no grown box, on `priors`.
+/// The shipped model with its step gains, no final alignment (nor twist search) and no grown box, on `priors`.
 pub fn unaligned_refiner(priors: Priors) -> anyhow::Result<GeoRefRefiner> {
     let weights = Path::new("config/models/georef.safetensors");
     let (network, mut gains) = load_network(weights, &candle_core::Device::Cpu).map_err(anyhow::Error::msg)?;
     gains.align = BTreeMap::new();
     gains.align_shapes = BTreeMap::new();
     gains.align_centre = BTreeMap::new();
+    gains.align_twist = BTreeMap::new();
     gains.extent = BTreeMap::new();
     Ok(GeoRefRefiner::new(network, priors, candle_core::Device::Cpu).with_step_gains(gains))
 }
