@@ -16,7 +16,7 @@ use georef::calibrate::{frames_with_truth, TWIST_MARGINS};
 use georef::eval::rotation_error_deg;
 use georef::geometry::Category;
 use georef::priors::Priors;
-use georef::refine::align::{aligned_rotation, chosen_twist, twist_alternative, AlignConfig, AlignPrior};
+use georef::refine::align::{aligned_rotation, chosen_fit, twist_alternative, AlignConfig, AlignPrior};
 use georef::refine::{PoseRefiner, RefineOptions};
 use std::path::Path;
 
@@ -45,7 +45,7 @@ fn main() -> anyhow::Result<()> {
             let alternative = twist_alternative(&cfg, &prior, &det.points, &last.rotation, &last.translation, &last.size);
             let kept: Vec<f64> = TWIST_MARGINS
                 .iter()
-                .map(|m| chosen_twist(&last.rotation, plain, alternative, *m).map_or(err(&last.rotation), |(_, a)| err(&a.rotation)))
+                .map(|m| chosen_fit(plain, alternative, *m).map_or(err(&last.rotation), |(_, a)| err(&a.rotation)))
                 .collect();
             let plain = plain.map_or(err(&last.rotation), |a| err(&a.rotation));
             let best = alternative.map_or(plain, |(_, a)| plain.min(err(&a.rotation)));

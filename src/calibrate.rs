@@ -24,7 +24,7 @@ use crate::msgs::georef_msgs::ObjectCloudArray;
 use crate::msgs::sensor_msgs::CameraInfo;
 use crate::msgs::vision_msgs::Detection3DArray;
 use crate::priors::InstanceShape;
-use crate::refine::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, chosen_twist, twist_alternative, AlignConfig, AlignPrior, Alignment};
+use crate::refine::align::{aligned_rotation, applied_rotation, best_fit, chosen_fit, twist_alternative, twist_start, AlignConfig, AlignPrior, Alignment};
 use crate::refine::extent::Extent;
 use crate::refine::gains::{Gain, StepGains};
 use crate::refine::{Detection, GeoRefRefiner, PoseRefiner, RefineOptions};
@@ -341,7 +341,7 @@ pub fn fit_alignment(
     // Each detection's sample with the prior's fit, and the prior's and the best other
     // shape's fits (for the margin) when the category has shapes.
     type Fits = (Option<Alignment>, Option<(usize, Alignment)>);
-    type Entry = (Sample, Option<Alignment>, Option<Fits>, Vec<Point3<f32>>, Option<(Matrix3<f64>, Alignment)>);
+    type Entry = (Sample, Option<Alignment>, Option<Fits>, Vec<Point3<f32>>, Option<(usize, Alignment)>);
     let mut by_category: BTreeMap<Category, Vec<Entry>> = BTreeMap::new();
     let mut left_out: BTreeMap<Category, usize> = BTreeMap::new();
     for frame in frames {
@@ -418,7 +418,9 @@ pub fn fit_alignment(
         let twisted = |margin: f64| -> Vec<(Matrix3<f64>, Option<Alignment>)> {
             samples
                 .iter()
-                .map(|(s, prior, _, _, alt)| chosen_twist(&s.before.rotation, *prior, *alt, margin).map_or((s.before.rotation, None), |(f, a)| (f, Some(a))))
+                .map(|(s, prior, _, _, alt)| {
+                    chosen_fit(*prior, *alt, margin).map_or((s.before.rotation, None), |(k, a)| (twist_start(&s.before.rotation, k), Some(a)))
+                })
                 .collect()
         };
         let as_samples = |fits: &[(Matrix3<f64>, Option<Alignment>)]| -> Vec<Sample> {

@@ -200,8 +200,12 @@ pub fn twist_screen(cfg: &AlignConfig) -> AlignConfig {
     AlignConfig { points: TWIST_SCREEN.0, iterations: TWIST_SCREEN.1, ..*cfg }
 }
 
-/// `rotation` turned about its own y axis by the `k`-th of the [`TWIST_STARTS`] turns.
+/// `rotation` turned about its own y axis by the `k`-th of the [`TWIST_STARTS`] turns
+/// (`k` = 0: `rotation` itself, the plain fit's start).
 pub fn twist_start(rotation: &Matrix3<f64>, k: usize) -> Matrix3<f64> {
+    if k == 0 {
+        return *rotation;
+    }
     let angle = k as f64 * std::f64::consts::TAU / TWIST_STARTS as f64;
     rotation * Rotation3::from_axis_angle(&Vector3::y_axis(), angle).matrix()
 }
@@ -210,9 +214,10 @@ pub fn twist_start(rotation: &Matrix3<f64>, k: usize) -> Matrix3<f64> {
 /// of revolution but for its handle, so a fit started at a wrong turn about its axis
 /// finds no slope towards the handle across the body and stays there. Each of the other
 /// [`TWIST_STARTS`] − 1 turns of `rotation` about the object's y axis gets a screening
-/// fit ([`twist_screen`]); the one with the lowest cost is fitted in full. Returns that
-/// start's rotation (the turn's share is applied from it) and its full fit; `None` when
-/// no start fits.
+/// fit ([`twist_screen`]); the one with the lowest cost ([`best_fit`]) is fitted in full.
+/// Returns that start's index `k` (its rotation is [`twist_start`], which the turn's
+/// share is applied from) and its full fit; `None` when no start fits. The plain fit is
+/// index 0, so [`chosen_fit`] with a margin chooses between the two.
 pub fn twist_alternative(
     cfg: &AlignConfig,
     prior: &AlignPrior,
@@ -220,29 +225,11 @@ pub fn twist_alternative(
     rotation: &Matrix3<f64>,
     translation: &Vector3<f64>,
     size: &Vector3<f64>,
-) -> Option<(Matrix3<f64>, Alignment)> {
+) -> Option<(usize, Alignment)> {
     let screen = twist_screen(cfg);
-    let best = (1..TWIST_STARTS)
-        .filter_map(|k| Some((k, aligned_rotation(&screen, prior, cloud, &twist_start(rotation, k), translation, size)?)))
-        .min_by(|a, b| a.1.cost.total_cmp(&b.1.cost).then(a.0.cmp(&b.0)))?;
-    let start = twist_start(rotation, best.0);
-    Some((start, aligned_rotation(cfg, prior, cloud, &start, translation, size)?))
-}
-
-/// The fit the twist search keeps, with the rotation its share is applied from: the
-/// alternative (`alternative`, [`twist_alternative`]) when its cost is lower than the
-/// plain fit's by more than `margin`, else the plain fit from `rotation`.
-pub fn chosen_twist(
-    rotation: &Matrix3<f64>,
-    plain: Option<Alignment>,
-    alternative: Option<(Matrix3<f64>, Alignment)>,
-    margin: f64,
-) -> Option<(Matrix3<f64>, Alignment)> {
-    match (plain, alternative) {
-        (Some(p), Some((start, a))) => Some(if a.cost < p.cost - margin { (start, a) } else { (*rotation, p) }),
-        (Some(p), None) => Some((*rotation, p)),
-        (None, alternative) => alternative,
-    }
+    let fit = |c: &AlignConfig, k: usize| aligned_rotation(c, prior, cloud, &twist_start(rotation, k), translation, size);
+    let (k, _) = best_fit((1..TWIST_STARTS).map(|k| (k, fit(&screen, k))))?;
+    Some((k, fit(cfg, k)?))
 }
 
 /// Of the fits of a category's shapes, each with its index (0: the prior), the one the
@@ -917,19 +904,18 @@ mod tests {
         // 130° off about the axis: the plain fit stays on the body's plateau.
         let wrong = truth * turn(Vector3::y(), 130.0);
         let plain = aligned_rotation(&cfg, &prior, &observed, &wrong, &t, &size);
-        let (from, alt) = twist_alternative(&cfg, &prior, &observed, &wrong, &t, &size).expect("a start fits");
+        let (k, alt) = twist_alternative(&cfg, &prior, &observed, &wrong, &t, &size).expect("a start fits");
         assert!(err(&alt.rotation) < 5.0, "the search ends {}° off", err(&alt.rotation));
-        let (kept_from, kept) = chosen_twist(&wrong, plain, Some((from, alt)), 0.015).expect("a fit");
-        assert!(err(&kept.rotation) < 5.0 && kept_from == from, "the search's fit wins: {}° off", err(&kept.rotation));
+        let (kept_k, kept) = chosen_fit(plain, Some((k, alt)), 0.015).expect("a fit");
+        assert!(err(&kept.rotation) < 5.0 && kept_k == k && k > 0, "the search's fit wins: {}° off", err(&kept.rotation));
         assert!(plain.is_none_or(|p| err(&p.rotation) > 20.0 && p.cost > alt.cost + 0.015), "the plain fit found the handle itself");
         // 6° off: the plain fit is right, and no other start undercuts it by the margin.
         let near = truth * turn(Vector3::y(), 6.0);
         let plain = aligned_rotation(&cfg, &prior, &observed, &near, &t, &size).expect("a fit");
         let alternative = twist_alternative(&cfg, &prior, &observed, &near, &t, &size);
-        let (kept_from, kept) = chosen_twist(&near, Some(plain), alternative, 0.015).expect("a fit");
-        assert_eq!(kept_from, near);
+        let (kept_k, kept) = chosen_fit(Some(plain), alternative, 0.015).expect("a fit");
+        assert_eq!(twist_start(&near, kept_k), near, "the plain fit is kept");
         assert!(err(&kept.rotation) < 2.0, "{}°", err(&kept.rotation));
-        assert!(chosen_twist(&near, None, None, 0.0).is_none());
     }
 
     #[test]

@@ -110,7 +110,7 @@ pub struct StepGains {
     /// The aligned categories whose prior fit also searches the object's turn about its y
     /// axis ([`super::align::twist_alternative`]), each with the margin by which the
     /// search's cost must undercut the plain fit's to be used
-    /// ([`super::align::chosen_twist`]).
+    /// ([`super::align::chosen_fit`]).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub align_twist: BTreeMap<Category, f64>,
     /// The categories whose box is grown after the last step to hold the observed points

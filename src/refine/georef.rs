@@ -1,6 +1,6 @@
 //! The GeoReF refiner: input checks, sampling, then N batched network steps.
 
-use super::align::{self, aligned_rotation, applied_rotation, chosen_among, AlignConfig, AlignPrior, Alignment};
+use super::align::{self, aligned_rotation, applied_rotation, best_fit, chosen_among, chosen_fit, AlignConfig, AlignPrior, Alignment};
 use super::fit::fit;
 use super::gains::{Gain, StepGains};
 use super::sampling::ball_sample;
@@ -200,13 +200,14 @@ impl GeoRefRefiner {
         let screens = run(
             (0..jobs.len()).filter(|&j| twisted(j)).flat_map(|j| (1..align::TWIST_STARTS).map(move |t| (j, Fit::Screen(t)))).collect(),
         );
-        // Each search's cheapest screened start, fitted in full beside the shapes' fits.
+        // Each search's cheapest screened start (as `align::twist_alternative` picks it),
+        // fitted in full beside the shapes' fits.
         let picks = (0..jobs.len()).filter_map(|j| {
-            let screened = screens.iter().filter_map(|(jj, fit, a)| match (fit, a) {
-                (Fit::Screen(t), Some(a)) if *jj == j => Some((*t, a.cost)),
+            let screened = screens.iter().filter_map(|(jj, fit, a)| match fit {
+                Fit::Screen(t) if *jj == j => Some((*t, *a)),
                 _ => None,
             });
-            screened.min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0))).map(|(t, _)| (j, Fit::Twist(t)))
+            best_fit(screened).map(|(t, _)| (j, Fit::Twist(t)))
         });
         let fits = run(
             jobs.iter().enumerate().flat_map(|(j, (_, _, _, shapes))| (0..shapes.len()).map(move |k| (j, Fit::Shape(k)))).chain(picks).collect(),
@@ -222,10 +223,11 @@ impl GeoRefRefiner {
             let (from, a) = match (k, self.gains.align_twist.get(category)) {
                 (0, Some(twist_margin)) => {
                     let alternative = fits.iter().find_map(|(jj, fit, a)| match (fit, a) {
-                        (Fit::Twist(t), Some(a)) if *jj == j => Some((align::twist_start(&last.rotation, *t), *a)),
+                        (Fit::Twist(t), Some(a)) if *jj == j => Some((*t, *a)),
                         _ => None,
                     });
-                    align::chosen_twist(&last.rotation, Some(a), alternative, *twist_margin).unwrap_or((last.rotation, a))
+                    let (t, a) = chosen_fit(Some(a), alternative, *twist_margin).unwrap_or((0, a));
+                    (align::twist_start(&last.rotation, t), a)
                 }
                 _ => (last.rotation, a),
             };
